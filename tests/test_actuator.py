@@ -119,3 +119,16 @@ def test_sensor_delay_shifts_the_reading_by_whole_periods(knob):
     np.testing.assert_array_equal(late.T_true_Nmm, plain.T_true_Nmm)  # only the reading is late
     np.testing.assert_allclose(delayed.simulate(alpha, seed=1, engine="python").T_Nmm,
                                delayed.simulate(alpha, seed=1).T_Nmm, atol=1e-9)
+
+
+def test_rate_dependent_hysteresis_widens_fast_loops_more_than_slow_ones(knob):
+    base = ActuatorModel(knob)
+    rated = ActuatorModel(knob, mechanisms=base.mechanisms | {"rate_dependent_hysteresis"})
+    assert "rate_dependent_hysteresis" not in base.mechanisms
+    extra = [sweep_gap(rated, f) - sweep_gap(base, f) for f in (0.1, 1.0)]
+    assert 0.0 <= extra[0] < extra[1], extra  # the widening grows with the rate of the current
+    assert extra[1] > 2.0  # N mm: visible at 1 Hz
+    # with the rate time at zero the rate form is the plain play model
+    still = ActuatorModel(dataclasses.replace(knob, hysteresis_rate_time_s=0.0), mechanisms=rated.mechanisms)
+    np.testing.assert_allclose(still.simulate(np.full(50, 0.4), seed=None).T_Nmm,
+                               base.simulate(np.full(50, 0.4), seed=None).T_Nmm)

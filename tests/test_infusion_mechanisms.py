@@ -1,4 +1,4 @@
-"""The optional infusion mechanisms: line compliance, backflow along the track, sensor drift."""
+"""The optional infusion mechanisms: line compliance, backflow, tissue viscoelasticity, sensor drift."""
 
 import dataclasses
 import math
@@ -65,7 +65,8 @@ def test_sensor_drift_is_offset_plus_linear_drift(white_matter):
 
 def test_volume_is_conserved_with_every_mechanism(white_matter):
     schedule = FlowSchedule.from_program([(300.0, 0.0, 3 * FLOW), (900.0, 3 * FLOW, 3 * FLOW), (900.0, 0.0, 0.0)])
-    result = InfusionModel(white_matter, mechanisms=with_("line_compliance", "backflow", "sensor_drift")).solve(schedule)
+    result = InfusionModel(white_matter, mechanisms=with_("line_compliance", "backflow", "tissue_viscoelasticity",
+                                                                  "sensor_drift")).solve(schedule)
     stored = (result.tissue_volume_m3 + result.cavity_volume_m3 + result.line_volume_m3 + result.outflow_volume_m3
               + result.backflow_volume_m3)
     np.testing.assert_allclose(stored, result.infused_volume_m3, rtol=0, atol=1e-3 * result.infused_volume_m3[-1])
@@ -83,3 +84,16 @@ def test_online_step_with_line_and_backflow_converges_to_the_batch_solution(whit
             state, tip = model.step(state, 3 * FLOW, dt)
         errors.append(abs(tip - reference))
     assert errors[1] < 0.35 * errors[0]
+
+
+def test_tissue_viscoelasticity_creeps_like_a_kelvin_voigt_element(white_matter):
+    """Creep slows the rise, leaves the steady state alone, and then holds C_creep·p."""
+    schedule = FlowSchedule.constant(FLOW, 1e10)
+    nominal = InfusionModel(white_matter).solve(schedule, [20.0, 1e10])
+    model = InfusionModel(white_matter, mechanisms=with_("tissue_viscoelasticity"))
+    creeping = model.solve(schedule, [20.0, 1e10])
+    assert creeping.tip_pressure_Pa[0] < 0.97 * nominal.tip_pressure_Pa[0]
+    np.testing.assert_allclose(creeping.tip_pressure_Pa[1], nominal.tip_pressure_Pa[1], rtol=1e-4)
+    elastic = model.cavity_compliance_m3_Pa * creeping.tip_pressure_Pa[1]
+    stored = creeping.cavity_volume_m3[1] - elastic
+    np.testing.assert_allclose(stored, model.creep_compliance_m3_Pa * creeping.tip_pressure_Pa[1], rtol=1e-4)

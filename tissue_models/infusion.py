@@ -41,7 +41,8 @@ from .permeability import LAWS, PermeabilityLaw
 from .schedules import FlowSchedule, check_flow
 from .validation import ParameterError, check_mechanisms, check_positive, check_range, store_floats
 
-MECHANISMS = ("strain_dependent_permeability", "cavity_compliance", "line_compliance", "backflow", "sensor_drift")
+MECHANISMS = ("strain_dependent_permeability", "cavity_compliance", "line_compliance", "backflow",
+              "tissue_viscoelasticity", "sensor_drift")
 MAX_DEFAULT_SAMPLES = 100_001
 # The nominal model; the others are options a case or a diagnosis switches on.
 DEFAULT_MECHANISMS = frozenset({"strain_dependent_permeability", "cavity_compliance"})
@@ -78,6 +79,10 @@ class InfusionParameters:
         Syringe and tubing between pump and tip (mechanism ``line_compliance``).
     backflow_opening_Pa, backflow_conductance_m3_Pa_s : float
         Reflux along the cannula track above an opening pressure (mechanism ``backflow``).
+    viscoelastic_fraction, viscoelastic_time_s : float
+        Delayed (creep) compliance of the tissue around the cavity as a fraction of the
+        elastic cavity compliance πa³/G, and its retardation time (mechanism
+        ``tissue_viscoelasticity``).
     sensor_offset_Pa, sensor_drift_Pa_s : float
         Offset and linear drift of the pressure sensor (mechanism ``sensor_drift``).
     holmes_mow_alpha : float
@@ -99,6 +104,8 @@ class InfusionParameters:
     line_resistance_Pa_s_m3: float
     backflow_opening_Pa: float
     backflow_conductance_m3_Pa_s: float
+    viscoelastic_fraction: float
+    viscoelastic_time_s: float
     sensor_offset_Pa: float
     sensor_drift_Pa_s: float
 
@@ -123,6 +130,8 @@ class InfusionParameters:
             ("line_resistance_Pa_s_m3", "line resistance", "Pa s/m^3", 0.0, 1e16, False, True, ""),
             ("backflow_opening_Pa", "backflow opening pressure", "Pa", 0.0, 1e5, True, True, ""),
             ("backflow_conductance_m3_Pa_s", "backflow conductance", "m^3/(Pa s)", 0.0, 1e-9, True, True, ""),
+            ("viscoelastic_fraction", "viscoelastic creep fraction", "-", 0.0, 20.0, True, True, ""),
+            ("viscoelastic_time_s", "viscoelastic retardation time", "s", 0.0, 1e5, False, True, ""),
             ("sensor_offset_Pa", "pressure sensor offset", "Pa", -1e5, 1e5, True, True, ""),
             ("sensor_drift_Pa_s", "pressure sensor drift", "Pa/s", -100.0, 100.0, True, True, ""),
         ]
@@ -181,7 +190,7 @@ class InfusionResult:
     tip_dilatation: np.ndarray  # e(a, t) = p(a, t)/H [-]
     infused_volume_m3: np.ndarray
     tissue_volume_m3: np.ndarray  # fluid stored by dilatation of the tissue, ∫ e dV
-    cavity_volume_m3: np.ndarray  # enlargement of the cavity, πa³p/G
+    cavity_volume_m3: np.ndarray  # enlargement of the cavity, πa³p/G, plus its creep (tissue_viscoelasticity)
     outflow_volume_m3: np.ndarray  # drained through r = b
     radius_m: np.ndarray
     measured_pressure_Pa: np.ndarray  # at the sensor: in the line if line_compliance, else the tip; drift added
@@ -210,7 +219,7 @@ class InfusionModel:
     ----------
     parameters : InfusionParameters
     mechanisms : collection of str
-        Any of ``"strain_dependent_permeability"``, ``"cavity_compliance"``.
+        Any of :data:`MECHANISMS`.
     permeability_law : {"exponential", "holmes_mow"}
         Law used when ``strain_dependent_permeability`` is on.
     n_cells, stretching : int, float
@@ -253,7 +262,9 @@ class InfusionModel:
         if "line_compliance" in mechanisms:
             if p.line_compliance_m3_Pa <= 0.0:
                 raise ParameterError("the line_compliance mechanism needs line compliance [m^3/Pa] > 0")
-            capacitance = np.append(capacitance, p.line_compliance_m3_Pa)  # the line is the last unknown
+            capacitance = np.append(capacitance, p.line_compliance_m3_Pa)  # the line follows the tissue nodes
+        if "tissue_viscoelasticity" in mechanisms:
+            capacitance = np.append(capacitance, self.creep_compliance_m3_Pa)  # then the creep element
         object.__setattr__(self, "law", law)
         object.__setattr__(self, "grid", grid)
         object.__setattr__(self, "_capacitance_m3_Pa", capacitance)
@@ -269,10 +280,21 @@ class InfusionModel:
         a = self.parameters.cavity_radius_m
         return math.pi * a**3 / self.parameters.shear_modulus_Pa
 
+    @property
+    def creep_compliance_m3_Pa(self) -> float:
+        """Delayed cavity compliance of ``tissue_viscoelasticity``: fraction × πa³/G [m³/Pa].
+
+        A Kelvin–Voigt element on the cavity wall (spring of this compliance, dashpot of
+        retardation time τ): at constant pressure the cavity keeps enlarging as
+        1 − exp(−t/τ), the creep of a standard linear solid.
+        """
+        a = self.parameters.cavity_radius_m
+        return self.parameters.viscoelastic_fraction * math.pi * a**3 / self.parameters.shear_modulus_Pa
+
     # -- discrete balance (one symbolic definition for every solver) --------------------
     @property
     def unknowns(self) -> int:
-        """Pressures solved for: the tissue nodes, then the line if ``line_compliance`` is on."""
+        """Pressures solved for: the tissue nodes, the line (``line_compliance``), the creep element."""
         return self._capacitance_m3_Pa.size
 
     def net_inflow(self, pressure_Pa, flow_m3_s):
@@ -293,15 +315,22 @@ class InfusionModel:
             into_tip = (line - tissue[0]) / p.line_resistance_Pa_s_m3
         else:
             into_tip = flow_m3_s
+        creep = 0.0 * tissue[0]
+        if "tissue_viscoelasticity" in self.mechanisms:
+            creep_index = n + ("line_compliance" in self.mechanisms)
+            # the dashpot carries (p_tip − p_spring)/R with R = τ/C, so the store relaxes with τ
+            creep = (tissue[0] - pressure_Pa[creep_index]) * self.creep_compliance_m3_Pa / p.viscoelastic_time_s
         backflow = 0.0 * tissue[0]
         if "backflow" in self.mechanisms:
             width = BACKFLOW_SMOOTHING_PA
             excess = tissue[0] - p.backflow_opening_Pa
             backflow = p.backflow_conductance_m3_Pa_s * (ca.fmax(excess, 0.0)
                                                          + width * ca.log1p(ca.exp(-ca.fabs(excess) / width)))
-        net = ca.vertcat(into_tip - backflow, flux[:-1]) - flux
+        net = ca.vertcat(into_tip - backflow - creep, flux[:-1]) - flux
         if "line_compliance" in self.mechanisms:
             net = ca.vertcat(net, flow_m3_s - into_tip)
+        if "tissue_viscoelasticity" in self.mechanisms:
+            net = ca.vertcat(net, creep)
         return net, flux[-1], backflow
 
     @cached_property
@@ -363,15 +392,17 @@ class InfusionModel:
         n, unknowns = self.grid.volumes_m3.size, self.unknowns
         # Only linear functionals of the state leave CasADi unless the fields are asked
         # for: converting every node at every output time costs more than the solve.
-        functionals = np.zeros((5, unknowns + 2))
+        functionals = np.zeros((6, unknowns + 2))
         functionals[0, 0] = 1.0  # tip pressure [Pa]
         functionals[1, :n] = self.grid.volumes_m3 / self.parameters.aggregate_modulus_Pa  # tissue volume [m³]
         functionals[2, unknowns] = self._volume_scale_m3_Pa  # drained volume [m³]
         functionals[3, unknowns + 1] = self._volume_scale_m3_Pa  # backflow volume [m³]
-        functionals[4, unknowns - 1 if unknowns > n else 0] = 1.0  # line pressure (the tip without a line) [Pa]
+        functionals[4, n if "line_compliance" in self.mechanisms else 0] = 1.0  # line pressure (else the tip) [Pa]
+        if "tissue_viscoelasticity" in self.mechanisms:
+            functionals[5, unknowns - 1] = self.creep_compliance_m3_Pa  # delayed cavity enlargement [m³]
         functionals = ca.DM(functionals)
         state = ca.DM.zeros(unknowns + 2)
-        summary = np.zeros((t_eval.size, 5))
+        summary = np.zeros((t_eval.size, 6))
         field_Pa = np.zeros((t_eval.size, n + 1)) if radial_fields else None
         steps = 0
         for times, flows in schedule.continuous_pieces():
@@ -401,7 +432,7 @@ class InfusionModel:
                 field_Pa[rows, :n] = trajectory[:n, :].full().T[columns]
             state = trajectory[:, -1]
             steps += int(integrator.stats().get("nsteps", 0))
-        tip, tissue, drained_volume, backflow_volume, line = summary.T
+        tip, tissue, drained_volume, backflow_volume, line, creep_volume = summary.T
         H = self.parameters.aggregate_modulus_Pa
         line_compliance = self.parameters.line_compliance_m3_Pa if "line_compliance" in self.mechanisms else 0.0
         return InfusionResult(
@@ -411,7 +442,7 @@ class InfusionModel:
             tip_dilatation=tip / H,
             infused_volume_m3=schedule.infused_volume_m3(t_eval),
             tissue_volume_m3=tissue,
-            cavity_volume_m3=tip * self.cavity_compliance_m3_Pa,
+            cavity_volume_m3=tip * self.cavity_compliance_m3_Pa + creep_volume,
             outflow_volume_m3=drained_volume,
             radius_m=self.grid.nodes_m,
             measured_pressure_Pa=self.sensor_pressure(t_eval, tip, line),

@@ -24,6 +24,7 @@ class ActuatorParameters:
     eddy_time_s: float
     hysteresis_share: float
     hysteresis_threshold_A: float
+    hysteresis_rate_time_s: float
     saturation_ampere_turns: float
     gap_field_saturation_T: float
     yield_stress_at_reference_Pa: float
@@ -83,6 +84,7 @@ class ActuatorParameters:
                     low_inclusive=True)
         check_range("viscosity temperature coefficient", self.viscosity_temperature_coefficient_1_K, "1/K",
                     -0.2, 0.0, low_inclusive=True, high_inclusive=True)
+        check_range("hysteresis rate time", self.hysteresis_rate_time_s, "s", 0.0, 10.0, low_inclusive=True)
         check_range("seal torque", self.seal_torque_Nmm, "N mm", 0.0, 1e4, low_inclusive=True)
         check_range("ambient temperature", self.ambient_temperature_C, "C", -40.0, 80.0)
         check_range("sensor noise", self.sensor_noise_Nmm, "N mm", 0.0, 100.0, low_inclusive=True)

@@ -34,9 +34,9 @@ from tissue_models.validation import ParameterError, check_finite, check_mechani
 from .parameters import ActuatorParameters
 
 MECHANISMS = ("field_lag", "hysteresis", "magnetic_saturation", "fluid_lag", "thermal_drift",
-              "speed_dependent_viscous", "sensor_dynamics", "sensor_delay")
-# sensor_delay is an option (a case or a diagnosis switches it on); the rest make the knob model.
-DEFAULT_MECHANISMS = frozenset(MECHANISMS[:-1])
+              "speed_dependent_viscous", "sensor_dynamics", "sensor_delay", "rate_dependent_hysteresis")
+# The last two are options (a case or a diagnosis switches them on); the rest make the knob model.
+DEFAULT_MECHANISMS = frozenset(MECHANISMS[:-2])
 PLAYS = 8  # play operators of the Prandtl–Ishlinskii model, thresholds r_max·k/8
 SWITCHING_BELOW_HZ = 5000.0  # carriers below this are simulated switch by switch
 SUBSTEPS_PER_CARRIER_PERIOD = 32
@@ -101,6 +101,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
     plays = list(state[2: 2 + PLAYS])
     fluid, coil_C, housing_C, sensor, phase = state[2 + PLAYS: len(STATE)]
     thermal = "thermal_drift" in mechanisms
+    hysteretic = bool({"hysteresis", "rate_dependent_hysteresis"} & mechanisms)  # the rate form implies the plays
     h = drive.dt_s / drive.substeps
     step_phase = h * drive.pwm_frequency_Hz
     shear = ops.tanh(omega / p.speed_smoothing_rad_s)  # smooth sgn(ω), Bingham–Papanastasiou
@@ -118,6 +119,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
         else:
             voltage = p.supply_voltage_V * alpha
             dither = 0.5 * ripple_amplitude_A(alpha, resistance, p, drive.pwm_frequency_Hz, ops)
+        previous = magnetizing
         decay = ops.exp(-h * resistance / p.coil_inductance_H)
         current = current * decay + voltage / resistance * (1.0 - decay)
         if "field_lag" in mechanisms:
@@ -125,9 +127,12 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
             magnetizing = magnetizing * lag + current * (1.0 - lag)
         else:
             magnetizing = current
-        if "hysteresis" in mechanisms:
+        if hysteretic:
+            # rate_dependent_hysteresis widens every play as r·(1 + τ·|dm/dt|/r_max)
+            widening = 1.0 + p.hysteresis_rate_time_s * ops.fabs(magnetizing - previous) / h / p.hysteresis_threshold_A \
+                if "rate_dependent_hysteresis" in mechanisms else 1.0
             for k in range(PLAYS):
-                threshold = ops.fmax(p.hysteresis_threshold_A * (k + 1) / PLAYS - dither, 0.0)
+                threshold = ops.fmax(p.hysteresis_threshold_A * (k + 1) / PLAYS * widening - dither, 0.0)
                 plays[k] = ops.fmin(ops.fmax(plays[k], magnetizing - threshold), magnetizing + threshold)
             excitation = (1.0 - p.hysteresis_share) * magnetizing + p.hysteresis_share * sum(plays) / PLAYS
         else:
