@@ -1,0 +1,126 @@
+"""Linear MR damper: the Bingham model labs fit first, and the physics it leaves out.
+
+Nominal (Bingham; Stanway, Sproston & Stevens 1987, J Electrostatics 20:167):
+
+    F = c0·v + (F0 + k·u)·tanh(v / v_s) + F_offset
+
+with the command u in volts (``u_V``) or amperes (``i_A``), k the field-dependent yield
+force per command unit and v_s a small smoothing speed instead of sgn(v). Mechanisms
+(options, all off in the nominal model):
+
+- ``hysteresis``: pre-yield hysteresis. tanh(v/v_s) is replaced by a Dahl variable z,
+  dz/dx = (sgn(v) − z)/x_y, so after each reversal the yield force builds up over a
+  displacement x_y (Dahl 1976; for MR dampers Ikhouane & Dyke 2007, Nonlinear Dyn
+  50:639). Solved exactly between reversals: z = s + (z_rev − s)·exp(−|x − x_rev|/x_y).
+- ``field_lag``: the field follows the command through a first-order lag τ_f (coil
+  inductance and eddy currents; Spencer et al. 1997, J Eng Mech 123:230, eq. for u).
+- ``magnetic_saturation``: the yield force saturates, k·u → F_sat·tanh(k·u/F_sat).
+- ``speed_dependent_viscous``: post-yield shear thinning, c0·v → c0·v_r·sgn(v)·(|v|/v_r)^n
+  (Herschel–Bulkley; Wang & Gordaninejad 1999, Proc SPIE 3668:62).
+- ``sensor_delay``: the force is read τ_d late (linear interpolation between samples).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tissue_models.parameters import ParameterSet, load_parameter_set
+from tissue_models.validation import ParameterError, check_mechanisms, check_range, store_floats
+
+MECHANISMS = ("hysteresis", "field_lag", "magnetic_saturation", "speed_dependent_viscous", "sensor_delay")
+PARAMETERS = Path(__file__).with_name("parameters") / "mr_damper.toml"
+
+
+@dataclass(frozen=True, kw_only=True)
+class DamperParameters:
+    viscous_N_s_m: float  # c0
+    yield_force_N: float  # F0, at zero command (residual field and seal friction)
+    yield_force_per_command_N: float  # k, per V (u_V) or per A (i_A)
+    smoothing_speed_m_s: float  # v_s
+    force_offset_N: float  # load-cell offset
+    preyield_displacement_m: float  # x_y (hysteresis)
+    field_time_s: float  # τ_f (field_lag)
+    saturation_force_N: float  # F_sat (magnetic_saturation)
+    flow_index: float  # n (speed_dependent_viscous)
+    reference_speed_m_s: float  # v_r (speed_dependent_viscous)
+    sensor_delay_s: float  # τ_d (sensor_delay)
+
+    def __post_init__(self) -> None:
+        store_floats(self, [f.name for f in dataclasses.fields(self)])
+        for name, unit, low, high in (("viscous_N_s_m", "N s/m", 0.0, 1e6), ("yield_force_N", "N", 0.0, 1e5),
+                                      ("yield_force_per_command_N", "N per command unit", 0.0, 1e5),
+                                      ("smoothing_speed_m_s", "m/s", 1e-6, 1.0),
+                                      ("force_offset_N", "N", -1e5, 1e5),
+                                      ("preyield_displacement_m", "m", 1e-7, 0.1), ("field_time_s", "s", 1e-5, 10.0),
+                                      ("saturation_force_N", "N", 1e-3, 1e6), ("flow_index", "-", 0.05, 2.0),
+                                      ("reference_speed_m_s", "m/s", 1e-4, 10.0), ("sensor_delay_s", "s", 0.0, 1.0)):
+            check_range(name.replace("_", " "), getattr(self, name), unit, low, high, low_inclusive=True)
+
+
+def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[DamperParameters]:
+    return load_parameter_set(path, DamperParameters)
+
+
+def _first_order_lag(t_s: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
+    """Exact zero-order-hold response of τ·dy/dt = u − y on the recording's (possibly uneven) times."""
+    decay = np.exp(-np.diff(t_s) / tau_s)
+    y = np.empty_like(u)
+    y[0] = u[0]
+    for index in range(1, u.size):  # a recurrence; 1e5 samples take about 30 ms
+        y[index] = y[index - 1] * decay[index - 1] + u[index - 1] * (1.0 - decay[index - 1])
+    return y
+
+
+def _dahl(x_m: np.ndarray, v_m_s: np.ndarray, preyield_m: float) -> np.ndarray:
+    """Dahl variable z(x): exact exponential approach to sgn(v) between velocity reversals."""
+    direction = np.sign(v_m_s)
+    direction[direction == 0] = 1.0
+    starts = np.flatnonzero(np.concatenate([[True], direction[1:] != direction[:-1]]))
+    ends = np.append(starts[1:], x_m.size)
+    z = np.empty_like(x_m)
+    previous = 0.0
+    for start, end in zip(starts, ends):
+        s = direction[start]
+        origin = x_m[start - 1] if start else x_m[0]
+        z[start:end] = s + (previous - s) * np.exp(-np.abs(x_m[start:end] - origin) / preyield_m)
+        previous = z[end - 1]
+    return z
+
+
+def damper_force(p: DamperParameters, mechanisms, t_s, command, x_m, v_m_s) -> np.ndarray:
+    """Force [N] for the command, displacement and velocity histories (one value per sample)."""
+    mechanisms = check_mechanisms(mechanisms, MECHANISMS, "damper")
+    t, u, x, v = (np.asarray(a, dtype=float) for a in (t_s, command, x_m, v_m_s))
+    if "field_lag" in mechanisms:
+        u = _first_order_lag(t, u, p.field_time_s)
+    field_force = p.yield_force_per_command_N * u
+    if "magnetic_saturation" in mechanisms:
+        field_force = p.saturation_force_N * np.tanh(field_force / p.saturation_force_N)
+    shape = _dahl(x, v, p.preyield_displacement_m) if "hysteresis" in mechanisms else np.tanh(v / p.smoothing_speed_m_s)
+    if "speed_dependent_viscous" in mechanisms:
+        viscous = p.viscous_N_s_m * p.reference_speed_m_s * np.sign(v) * (np.abs(v) / p.reference_speed_m_s) ** p.flow_index
+    else:
+        viscous = p.viscous_N_s_m * v
+    force = viscous + (p.yield_force_N + field_force) * shape + p.force_offset_N
+    if "sensor_delay" in mechanisms and p.sensor_delay_s > 0:
+        force = np.interp(t - p.sensor_delay_s, t, force)
+    return force
+
+
+def kinematics(table) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement and velocity of a damper recording: whichever is missing is derived."""
+    t = table["t_s"].to_numpy()
+    if "x_m" in table and "v_m_s" in table:
+        return table["x_m"].to_numpy(), table["v_m_s"].to_numpy()
+    if "x_m" in table:
+        x = table["x_m"].to_numpy()
+        return x, np.gradient(x, t)
+    if "v_m_s" not in table:
+        raise ParameterError("a damper recording needs x_m or v_m_s")
+    v = table["v_m_s"].to_numpy()
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    return x, v

@@ -1,0 +1,326 @@
+"""Diagnose a recording: refit, locate, name the missing physics, refit with it, verdict.
+
+1. **Refit** the nominal model's own parameters (and a sensor offset, always: a zero
+   error is calibration, not physics). A mismatch a parameter change explains is not
+   missing physics.
+2. **Locate** where the refitted model's residual stands out of its AR(1) noise
+   (:mod:`.locate`), by phase and regime.
+3. **Name**: each library mechanism not already in the model is switched on and the
+   model refitted jointly. Candidates are scored on held-out data — a second recording
+   with a different input, or else interleaved blocks of this one (8 blocks, the odd
+   ones held out, so the score never rests on the tail alone).
+4. **Evidence** is a log-likelihood ratio [nats] of the held-out residuals under AR(1)
+   noise: (SSE_base − SSE_cand) / (2σ²·(1+ρ)/(1−ρ)), with σ, ρ estimated robustly, so n samples of correlated noise count as
+   n·(1−ρ)/(1+ρ) independent ones; σ, ρ are those of the best held-out residual, one
+   noise model for every candidate. A mechanism is accepted if its evidence exceeds
+   :data:`EVIDENCE_NATS` *and* it cuts the held-out RMSE by at least
+   :data:`MIN_IMPROVEMENT`. When mismatch remains after the best single mechanism, pairs
+   with it are tried against the same rule, relative to the single.
+5. **Verdict**: the accepted mechanism(s); ``none`` when the refitted nominal model
+   leaves no significant mismatch; ``unexplained`` when significant mismatch remains
+   (windows above the noise, and a held-out RMSE more than :data:`MIN_IMPROVEMENT` above
+   the residual's robust noise level) that no mechanism of the library removes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from tissue_models.validation import ParameterError
+
+from .locate import mismatch_windows, noise_model
+from .recording import Recording
+
+EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
+MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE
+MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
+HOLDOUT_BLOCKS = 8
+NOMINAL_EVALUATIONS = 120  # simulations for the nominal refit
+CANDIDATE_EVALUATIONS = 60  # for each candidate, which starts from the refitted nominal values
+FAILED = 1e9  # residual value where the model refuses the parameters
+FINITE_STEP = 3e-3  # of a parameter's (log) range: about 2 % of the value over three decades
+
+
+@dataclass
+class Model:
+    mechanisms: frozenset
+    values: dict  # fitted values of the free parameters
+    offset: float
+    prediction: np.ndarray  # on the recording (offset included)
+    rmse_fit: float
+    rmse_holdout: float
+    holdout_residual: np.ndarray
+    evaluations: int
+
+
+@dataclass
+class Diagnosis:
+    kind: str
+    verdict: str
+    baseline: Model
+    candidates: list  # of (Model, evidence, accepted)
+    improved: Model | None
+    mismatch: list
+    remaining: list  # mismatch windows of the final model
+    explanation: str
+    t_s: np.ndarray
+    measured: np.ndarray
+    phase: np.ndarray
+    seconds: float
+    warnings: list = field(default_factory=list)
+
+
+def _free_parameters(subject, mechanisms):
+    free = {item.name: item for item in subject.free_nominal}
+    for name in sorted(mechanisms):
+        for item in subject.free_mechanism.get(name, ()):
+            free[item.name] = item
+    return list(free.values())
+
+
+def _to_unit(item, value):
+    """The parameter's place in its range, 0 at the low end and 1 at the high end (log or linear)."""
+    if item.log:
+        return (np.log(value) - np.log(item.low)) / (np.log(item.high) - np.log(item.low))
+    return (value - item.low) / (item.high - item.low)
+
+
+def _from_unit(item, x):
+    if item.log:
+        return float(np.exp(np.log(item.low) + x * (np.log(item.high) - np.log(item.low))))
+    return float(item.low + x * (item.high - item.low))
+
+
+class _Budget(Exception):
+    """The fit used up its simulations; the best point so far is kept."""
+
+
+class Problem:
+    """One recording (plus an optional held-out one) prepared for repeated simulation."""
+
+    def __init__(self, subject, recording: Recording, holdout: Recording | None):
+        self.subject = subject
+        self.recording = recording
+        self.measured = recording.table[recording.measured].to_numpy()
+        self.prepared = subject.prepare(recording)
+        if holdout is None:
+            blocks = np.arange(self.measured.size) * HOLDOUT_BLOCKS // self.measured.size
+            held = blocks % 2 == 1
+            self.fit_mask = recording.usable & ~held
+            self.holdout_mask = recording.usable & held
+            self.holdout = None
+        else:
+            self.fit_mask = recording.usable
+            self.holdout = (holdout, subject.prepare(holdout), holdout.table[holdout.measured].to_numpy())
+            self.holdout_mask = holdout.usable
+
+    def simulate(self, values, mechanisms, prepared=None):
+        try:
+            predicted = self.subject.predict(values, mechanisms, prepared or self.prepared)
+        except (ParameterError, RuntimeError, ValueError, FloatingPointError):
+            return None
+        return predicted if np.all(np.isfinite(predicted)) else None
+
+    def fit(self, mechanisms, start: dict, max_evaluations: int = NOMINAL_EVALUATIONS) -> Model:
+        free = _free_parameters(self.subject, mechanisms)
+        grid = [item for item in free if item.name in getattr(self.subject, "grid_parameters", ())]
+        smooth = [item for item in free if item not in grid]
+        values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))
+                  for item in free}
+        mask = self.fit_mask
+        evaluations = 0
+        best = [np.inf, None]
+
+        def residual(x):
+            nonlocal evaluations
+            if evaluations >= max_evaluations:
+                raise _Budget
+            evaluations += 1
+            trial = dict(values, **{item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
+            predicted = self.simulate(trial, mechanisms)
+            if predicted is None:
+                return np.full(int(mask.sum()), FAILED)
+            error = (self.measured - predicted)[mask]
+            error = error - error.mean()  # the sensor offset, profiled out
+            cost = float(error @ error)
+            if cost < best[0]:
+                best[:] = [cost, np.array(x, dtype=float)]
+            return error
+
+        def solve():
+            if not smooth:
+                return
+            x0 = np.clip([_to_unit(item, values[item.name]) for item in smooth], 1e-6, 1.0 - 1e-6)
+            try:
+                x = least_squares(residual, x0, bounds=(0.0, 1.0), diff_step=FINITE_STEP, x_scale=1.0).x
+            except _Budget:
+                x = best[1] if best[1] is not None else x0
+            values.update({item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
+
+        for item in grid:  # scan whole control periods, then refit the rest at the best one
+            period = float(self.prepared.get("dt", 1e-3))
+            options = period * np.arange(0, int(round(item.high / period)) + 1)
+            costs = []
+            for option in options:
+                values[item.name] = float(option)
+                simulated = self.simulate(values, mechanisms)
+                error = np.inf if simulated is None else (self.measured - simulated)[mask]
+                costs.append(float(np.sum((error - np.mean(error)) ** 2)))
+            values[item.name] = float(options[int(np.argmin(costs))])
+        solve()
+        return self._model(frozenset(mechanisms), values, evaluations)
+
+    def _model(self, mechanisms, values, evaluations) -> Model:
+        predicted = self.simulate(values, mechanisms)
+        if predicted is None:
+            raise ParameterError(f"the model with {sorted(mechanisms) or 'no mechanisms'} cannot simulate this "
+                                 "recording with its fitted parameters")
+        offset = float(np.mean((self.measured - predicted)[self.fit_mask]))
+        prediction = predicted + offset
+        rmse_fit = float(np.sqrt(np.mean((self.measured - prediction)[self.fit_mask] ** 2)))
+        if self.holdout is None:
+            held = (self.measured - prediction)[self.holdout_mask]
+        else:
+            recording, prepared, measured = self.holdout
+            other = self.simulate(values, mechanisms, prepared)
+            if other is None:
+                held = np.full(int(self.holdout_mask.sum()), np.inf)
+            else:  # the held-out recording has its own sensor zero: its offset is not a free fit
+                error = (measured - other)[self.holdout_mask]
+                held = error - np.mean(error)
+        rmse_holdout = float(np.sqrt(np.mean(held**2)))
+        return Model(mechanisms, values, offset, prediction, rmse_fit, rmse_holdout, held, evaluations)
+
+
+def evidence_nats(reference: Model, candidate: Model, noise: tuple[float, float]) -> float:
+    """Held-out log-likelihood ratio [nats] of ``candidate`` over ``reference`` under AR(1) noise (σ, ρ)."""
+    if not np.all(np.isfinite(candidate.holdout_residual)):
+        return -np.inf
+    sigma, rho = noise
+    variance = max(sigma, 1e-12) ** 2 * (1.0 + rho) / (1.0 - rho)
+    gain = np.sum(reference.holdout_residual**2) - np.sum(candidate.holdout_residual**2)
+    return float(gain / (2.0 * variance))
+
+
+def _clear_win(reference: Model, candidate: Model, noise) -> tuple[float, bool]:
+    evidence = evidence_nats(reference, candidate, noise)
+    better = candidate.rmse_holdout <= (1.0 - MIN_IMPROVEMENT) * reference.rmse_holdout
+    return evidence, bool(evidence > EVIDENCE_NATS and better)
+
+
+def _noise(models) -> tuple[float, float]:
+    """One AR(1) noise model for all candidates: that of the best held-out residual."""
+    best = min(models, key=lambda model: model.rmse_holdout)
+    return noise_model(best.holdout_residual)
+
+
+def above_noise(model: Model) -> bool:
+    """Whether the held-out RMSE exceeds the residual's robust noise level by a clear margin."""
+    sigma, _ = noise_model(model.holdout_residual)
+    return bool(model.rmse_holdout > (1.0 + MIN_IMPROVEMENT) * sigma)
+
+
+def significant(windows) -> list:
+    return [window for window in windows if window["share_of_error"] >= MIN_SHARE]
+
+
+def _windows(problem: Problem, model: Model, phase, regimes) -> list:
+    residual = np.where(problem.recording.usable, problem.measured - model.prediction, np.nan)
+    window = int(np.clip(problem.measured.size // 200, 10, 500))
+    found = mismatch_windows(problem.recording.table["t_s"].to_numpy(), residual, phase=phase, window=window)
+    t = problem.recording.table["t_s"].to_numpy()
+    for item in found:
+        inside = (t >= item["t_start_s"]) & (t <= item["t_end_s"])
+        words = []
+        for labels in regimes.values():
+            values, counts = np.unique(labels[inside].astype(str), return_counts=True)
+            top = values[np.argmax(counts)] if values.size else ""
+            if top:
+                words.append(top)
+        item["regime"] = ", ".join(words)
+    return found
+
+
+def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout: Recording | None = None,
+             progress=None) -> Diagnosis:
+    """The whole diagnosis of ``recording`` against ``subject``'s model (see the module text)."""
+    started = time.perf_counter()
+    say = progress or (lambda message: None)
+    if recording.kind != subject.kind:
+        raise ParameterError(f"a {subject.kind} diagnosis needs a {subject.kind} recording, got {recording.kind}")
+    if holdout is not None and holdout.kind != recording.kind:
+        raise ParameterError(f"the held-out recording is a {holdout.kind} recording, not {recording.kind}")
+    nominal = frozenset(subject.base if nominal_mechanisms is None else nominal_mechanisms)
+    problem = Problem(subject, recording, holdout)
+    say(f"refitting the nominal model ({', '.join(sorted(nominal)) or 'base formulation'})")
+    baseline = problem.fit(nominal, {})
+    phase, regimes = subject.labels(recording, baseline.prediction)
+    mismatch = _windows(problem, baseline, phase, regimes)
+    fitted = []
+    for mechanism in subject.library:
+        if mechanism in nominal:
+            continue
+        say(f"trying {mechanism}")
+        fitted.append(problem.fit(nominal | {mechanism}, baseline.values, CANDIDATE_EVALUATIONS))
+    noise = _noise([baseline, *fitted])
+    candidates = [[model, *_clear_win(baseline, model, noise)] for model in fitted]
+    accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
+    improved = accepted[0][0] if accepted else None
+    if improved is not None and significant(_windows(problem, improved, phase, regimes)):
+        best_single = improved
+        for other, evidence, _ in sorted(candidates, key=lambda c: -c[1])[1:4]:
+            if evidence <= 0:
+                continue
+            (extra,) = other.mechanisms - nominal
+            say(f"trying {sorted(best_single.mechanisms - nominal)[0]} with {extra}")
+            pair = problem.fit(best_single.mechanisms | {extra}, {**other.values, **best_single.values},
+                               CANDIDATE_EVALUATIONS)
+            _, win = _clear_win(best_single, pair, noise)
+            candidates.append([pair, evidence_nats(baseline, pair, noise), win])
+            if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
+                improved = pair
+    final = improved or baseline
+    remaining = significant(_windows(problem, final, phase, regimes))
+    if improved is not None:
+        verdict = "+".join(sorted(improved.mechanisms - nominal))
+    else:
+        verdict = "unexplained" if significant(mismatch) and above_noise(baseline) else "none"
+    diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
+                          recording.table["t_s"].to_numpy(), problem.measured, phase,
+                          time.perf_counter() - started, list(recording.warnings))
+    diagnosis.explanation = explain(diagnosis, subject, nominal, recording.measured)
+    return diagnosis
+
+
+def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
+    unit = unit_column.split("_", 1)[1].replace("Nmm", "N mm")
+    parts = [f"The refitted nominal model ({', '.join(sorted(nominal)) or 'base formulation'}) leaves an RMSE of "
+             f"{d.baseline.rmse_fit:.4g} {unit} on the fitted data and {d.baseline.rmse_holdout:.4g} {unit} on held-out "
+             "data."]
+    shown = significant(d.mismatch)[:3]
+    if shown:
+        where = "; ".join(f"{w['t_start_s']:.4g}-{w['t_end_s']:.4g} s ({w['phase']}, {w['regime']}, "
+                          f"{100 * w['share_of_error']:.0f} % of the error)" for w in shown)
+        parts.append(f"The recording departs from it at {where}.")
+    else:
+        parts.append("Its residual stays within the recording's noise.")
+    if d.improved is not None:
+        added = sorted(d.improved.mechanisms - nominal)
+        fitted = ", ".join(f"{name} = {value:.4g}" for name, value in d.improved.values.items()
+                           if any(name in [f.name for f in subject.free_mechanism.get(m, ())] for m in added))
+        ratio = d.improved.rmse_holdout / d.baseline.rmse_holdout
+        parts.append(f"The missing physics is {' and '.join(added)} ({fitted}): with it the held-out RMSE falls to "
+                     f"{d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the nominal model's).")
+        if d.remaining:
+            parts.append("Some mismatch remains that the library does not remove.")
+    elif d.verdict == "unexplained":
+        parts.append("No mechanism of the library removes it clearly on held-out data: the missing physics is "
+                     "outside the library (or the recording has an artefact).")
+    else:
+        parts.append("No mechanism is needed: the nominal model explains the recording to within its noise.")
+    return " ".join(parts)
+
