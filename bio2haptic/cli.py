@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import re
 import sys
+import textwrap
 from pathlib import Path
 
 from tissue_models.schedules import check_flow
@@ -17,6 +18,8 @@ from .cases import Case, case_names, load_case
 from .control.export_c import export_c
 from .control.hhc import load_hhc_parameters
 from .control.tables import HHCTables
+from .diagnose.engine import significant
+from .diagnose.report import run_diagnosis, write_outputs
 from .identify import identify_to_file
 from .pwm_study import write_pwm_study
 from .rig import protocol
@@ -121,6 +124,18 @@ def _build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--out", type=Path, default=Path("hhc_tables.toml"), help="output TOML (default hhc_tables.toml)")
     identify.add_argument("--figure", type=Path, default=None, help="also write a figure of sweeps and curves (PNG)")
     identify.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+    diagnosis = commands.add_parser(
+        "diagnose", help="where a recording departs from its model, which physics is missing, and the refit with it")
+    diagnosis.add_argument("recording", type=Path, help="CSV, TDMS or Parquet with unit-suffixed columns")
+    source = diagnosis.add_mutually_exclusive_group(required=True)
+    source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
+    source.add_argument("--kind", choices=["infusion", "needle", "actuator", "damper"],
+                        help="the kind's base model, every library mechanism off")
+    diagnosis.add_argument("--holdout", type=Path, help="a second recording (another input) to score candidates on")
+    diagnosis.add_argument("--json", type=Path, help="write the report as JSON here")
+    diagnosis.add_argument("--figure", type=Path, help="write the figure (PNG) here")
+    diagnosis.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     study = commands.add_parser(
         "pwm-study",
@@ -305,6 +320,31 @@ def _pwm_study(args: argparse.Namespace) -> None:
     print(f"wrote {', '.join(str(path) for path in files)}")
 
 
+def _diagnose(args: argparse.Namespace) -> None:
+    outputs = [path for path in (args.json, args.figure) if path is not None]
+    io.refuse_overwrite(outputs, args.force)  # before the work, not after it
+    d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout_path=args.holdout,
+                      progress=lambda message: print(f"  {message} ...", file=sys.stderr, flush=True))
+    for warning in d.warnings:
+        print(f"warning         {warning}")
+    print(f"verdict         {d.verdict}")
+    unit = {"infusion": "Pa", "needle": "N", "actuator": "N mm", "damper": "N"}[d.kind]
+    print(f"nominal model   RMSE {d.baseline.rmse_fit:.4g} {unit} fitted, {d.baseline.rmse_holdout:.4g} {unit} held out")
+    for window in significant(d.mismatch)[:5]:
+        print(f"mismatch        {window['t_start_s']:.4g}-{window['t_end_s']:.4g} s  {window['phase']:<20} "
+              f"{window['regime']:<40} {100 * window['share_of_error']:4.0f} % of the error")
+    print(f"{'candidate':<40} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
+    for model, evidence, accepted in d.candidates:
+        name = "+".join(sorted(model.mechanisms - d.baseline.mechanisms))
+        print(f"{name:<40} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
+    print()
+    print(textwrap.fill(d.explanation, 100))
+    written = write_outputs(d, args.json, args.figure, args.force)
+    print(f"took            {d.seconds:.1f} s")
+    if written:
+        print(f"wrote           {', '.join(str(path) for path in written)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     try:
@@ -320,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
             _export_c(args)
         elif args.command == "rig-sim":
             _rig_sim(args)
+        elif args.command == "diagnose":
+            _diagnose(args)
         elif args.command == "stream":
             return _stream(args)
     except ValueError as error:  # ParameterError and other bad input

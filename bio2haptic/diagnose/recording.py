@@ -137,6 +137,8 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
         raise ParameterError(f"{where}: t_s [s] must be strictly increasing; row {index} has {t[index]:g} after "
                              f"{t[index - 1]:g}")
     for column, (suspicious, message) in UNIT_HINTS.items():
+        if column == "F_N" and kind == "damper":
+            continue  # dampers do reach kilonewtons
         if column in data and suspicious(data[column].to_numpy()):
             warnings.append(message)
     measured = data[MEASURED[kind]].to_numpy()

@@ -1,0 +1,127 @@
+"""A diagnosis as the user meets it: subject from a case or a kind, JSON report, figure.
+
+The JSON schema is documented in ``docs/diagnosis.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bio2haptic.cases import load_case
+from bio2haptic.io import refuse_overwrite, write_together
+from tissue_models.infusion import DEFAULT_MECHANISMS as INFUSION_NOMINAL
+from tissue_models.infusion import InfusionParameters
+from tissue_models.needle import DEFAULT_MECHANISMS as NEEDLE_NOMINAL
+from tissue_models.needle import load_needle_parameters
+from tissue_models.parameters import load_parameter_set
+from tissue_models.validation import ParameterError
+
+from .engine import Diagnosis, diagnose
+from .recording import read_recording
+from .subjects import InfusionSubject, NeedleSubject, subject_for
+
+
+def subject_from_case(name_or_path):
+    """Subject and nominal mechanisms of an infusion or needle case (its parameters and overrides)."""
+    case = load_case(name_or_path)
+    if case.kind == "infusion":
+        loaded = load_parameter_set(case.infusion_parameters, InfusionParameters).values
+        try:
+            parameters = dataclasses.replace(loaded, **case.overrides)
+        except TypeError:
+            raise ParameterError(f"case {case.name!r}: unknown parameter override in {sorted(case.overrides)}") from None
+        return InfusionSubject(parameters), frozenset(case.mechanisms or INFUSION_NOMINAL)
+    if case.kind == "needle":
+        parameters = load_needle_parameters(case.needle_parameters).values
+        return NeedleSubject(parameters), frozenset(case.needle_mechanisms or NEEDLE_NOMINAL)
+    raise ParameterError(f"case {case.name!r} is a {case.kind} case; a diagnosis takes an infusion or needle case, "
+                         "or --kind")
+
+
+def run_diagnosis(recording_path, *, case=None, kind=None, holdout_path=None, progress=None) -> Diagnosis:
+    if case is not None:
+        subject, nominal = subject_from_case(case)
+    elif kind is not None:
+        subject, nominal = subject_for(kind), None
+    else:
+        raise ParameterError("give --case CASE or --kind infusion|needle|actuator|damper")
+    recording = read_recording(recording_path, subject.kind)
+    holdout = read_recording(holdout_path, subject.kind) if holdout_path else None
+    return diagnose(subject, recording, nominal_mechanisms=nominal, holdout=holdout, progress=progress)
+
+
+def _rounded(values: dict) -> dict:
+    return {name: float(f"{value:.6g}") for name, value in values.items()}
+
+
+def _model_entry(model, nominal) -> dict:
+    return {"mechanisms": sorted(model.mechanisms - nominal), "params": _rounded(model.values),
+            "rmse_fit": model.rmse_fit, "rmse_holdout": model.rmse_holdout}
+
+
+def report_dict(d: Diagnosis) -> dict:
+    nominal = d.baseline.mechanisms
+    candidates = []
+    for model, evidence, accepted in d.candidates:
+        entry = _model_entry(model, nominal)
+        candidates.append({"mechanism": "+".join(entry["mechanisms"]), "params": entry["params"],
+                           "rmse_fit": entry["rmse_fit"], "rmse_holdout": entry["rmse_holdout"],
+                           "evidence": evidence if np.isfinite(evidence) else None, "accepted": accepted})
+    return {
+        "kind": d.kind,
+        "verdict": d.verdict,
+        "nominal_mechanisms": sorted(nominal),
+        "mismatch": [{key: window[key] for key in ("t_start_s", "t_end_s", "phase", "regime", "share_of_error")}
+                     for window in d.mismatch],
+        "baseline": {"params": _rounded(d.baseline.values), "offset": d.baseline.offset,
+                     "rmse_fit": d.baseline.rmse_fit, "rmse_holdout": d.baseline.rmse_holdout},
+        "candidates": candidates,
+        "improved": None if d.improved is None else _model_entry(d.improved, nominal),
+        "explanation": d.explanation,
+        "warnings": d.warnings,
+        "seconds": round(d.seconds, 2),
+    }
+
+
+def write_outputs(d: Diagnosis, json_path: Path | None, figure_path: Path | None, force: bool) -> list[Path]:
+    """The JSON report and the figure, each written atomically; existing files only with ``force``."""
+    targets = [Path(p) for p in (json_path, figure_path) if p is not None]
+    refuse_overwrite(targets, force)
+    written = []
+    for path, write in ((json_path, lambda p: Path(p).write_text(json.dumps(report_dict(d), indent=2) + "\n")),
+                        (figure_path, lambda p: diagnosis_figure(p, d))):
+        if path is not None:
+            written += write_together(Path(path).parent, {Path(path).name: write})
+    return written
+
+
+def diagnosis_figure(path: Path, d: Diagnosis) -> None:
+    """Recording, refitted nominal model and improved model; residuals with the mismatch windows."""
+    from bio2haptic.plots import plt
+
+    unit = {"infusion": "p [Pa]", "needle": "F [N]", "actuator": "T [N mm]", "damper": "F [N]"}[d.kind]
+    figure, (top, bottom) = plt.subplots(2, 1, figsize=(9.0, 6.4), sharex=True, constrained_layout=True,
+                                         gridspec_kw={"height_ratios": [2, 1]})
+    top.plot(d.t_s, d.measured, color="0.55", lw=0.8, label="recording")
+    top.plot(d.t_s, d.baseline.prediction, color="tab:blue", lw=1.2, label="refitted nominal model")
+    bottom.plot(d.t_s, d.measured - d.baseline.prediction, color="tab:blue", lw=0.8, label="nominal residual")
+    if d.improved is not None:
+        label = "with " + " + ".join(sorted(d.improved.mechanisms - d.baseline.mechanisms))
+        top.plot(d.t_s, d.improved.prediction, color="tab:red", lw=1.2, label=label)
+        bottom.plot(d.t_s, d.measured - d.improved.prediction, color="tab:red", lw=0.8, label="residual " + label)
+    for index, window in enumerate(d.mismatch):
+        for axis in (top, bottom):
+            axis.axvspan(window["t_start_s"], window["t_end_s"], color="gold", alpha=0.3, lw=0,
+                         label="mismatch window" if index == 0 and axis is bottom else None)
+    top.set_ylabel(unit)
+    bottom.set_ylabel("residual " + unit)
+    bottom.set_xlabel("t [s]")
+    top.set_title(f"{d.kind} diagnosis: verdict {d.verdict}")
+    top.legend(loc="best", fontsize=8)
+    bottom.legend(loc="best", fontsize=8)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
