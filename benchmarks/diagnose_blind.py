@@ -1,0 +1,58 @@
+"""Blind benchmark of `bio2haptic diagnose`: hidden effects, fixed seeds and labels, scores.
+
+    python benchmarks/diagnose_blind.py [--workers 2] [--kinds infusion,needle,actuator,damper]
+
+The cases and their generator are in bio2haptic/diagnose/blind.py; the case list and its
+seeds are fixed before anything is diagnosed, and the diagnosis sees only the recordings.
+Prints per-kind accuracy, the scores against their goals and the confusion matrix.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from multiprocessing import Pool
+
+import pandas as pd
+
+from bio2haptic.diagnose.blind import cases, confusion, run_case, score
+
+GOALS = {"top1_single_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou_local": ">= 0.5",
+         "median_holdout_ratio_effects": "<= 0.7"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--kinds", default="infusion,needle,actuator,damper")
+    args = parser.parse_args()
+    kinds = set(args.kinds.split(","))
+    selected = [case for case in cases() if case.kind in kinds]
+    print(f"{len(selected)} cases: " + ", ".join(f"{k} {sum(c.kind == k for c in selected)}" for k in sorted(kinds)))
+    started = time.perf_counter()
+    results = []
+    with Pool(args.workers) as pool:
+        for index, result in enumerate(pool.imap_unordered(run_case, selected), 1):
+            results.append(result)
+            mark = "ok " if result["correct"] else "MISS"
+            print(f"[{index:3d}/{len(selected)}] {mark} {result['kind']:<8} truth {result['answer']:<44} "
+                  f"verdict {result['verdict']:<44} snr {result['snr']}  {result['seconds']:.1f} s", flush=True)
+    elapsed = time.perf_counter() - started
+    frame = pd.DataFrame(results)
+    print("\naccuracy by kind (all cases):")
+    print(frame.groupby("kind")["correct"].mean().round(3).to_string())
+    print("\naccuracy on single mechanisms by SNR:")
+    singles = frame[~frame.answer.isin(["none", "unexplained"]) & ~frame.answer.str.contains(r"\+")]
+    print(singles.groupby("snr")["correct"].mean().round(3).to_string())
+    print("\nscores:")
+    for name, value in score(results).items():
+        print(f"  {name:<30} {value:8.3f}  {GOALS.get(name, '')}")
+    print("\nconfusion matrix (rows truth, columns verdict):")
+    with pd.option_context("display.width", 250, "display.max_columns", 40):
+        print(confusion(results).to_string())
+    print(f"\n{len(results)} cases in {elapsed:.0f} s with {args.workers} workers")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
