@@ -7,7 +7,10 @@ with another input.
 
 Nuisances in every case: the nominal model's parameters off by up to ±30 % (log-uniform),
 white plus AR(1) coloured noise (ρ = 0.9), a sensor offset and quantisation. Effect size
-is set by the noise: σ = RMS(effect over the samples where it exceeds 10 % of its peak) / SNR.
+is set by the noise: σ = RMS(visible effect over the samples where it exceeds 10 % of its
+peak) / SNR, the visible effect being what remains of the noise-free effect after a refit
+of the nominal model's parameters (a part a parameter change explains is not missing
+physics, so it cannot count towards the SNR).
 
 Where possible an effect is generated with another functional form than the library's
 (marked ``other form`` in :data:`EFFECT_FORMS`), so the test is not circular; effects
@@ -29,7 +32,7 @@ from tissue_models.infusion import InfusionModel
 from tissue_models.needle import NeedleModel, NeedleMotion
 from tissue_models.schedules import FlowSchedule
 
-from .engine import diagnose
+from .engine import Problem, diagnose
 from .recording import check_recording
 from .subjects import SUBJECTS
 
@@ -48,7 +51,7 @@ EFFECT_FORMS = {
                  "outside": "respiratory pressure oscillation (0.25 Hz)"},
     "needle": {"tissue_relaxation": "other form: power-law decay during the hold",
                "velocity_dependent_friction": "other form: friction ∝ depth·√speed",
-               "extra_membrane": "other form: linear force ramp over 1 mm, then rupture",
+               "extra_membrane": "other form: linear force ramp over 1 mm, rupture, exponential re-engagement dip",
                "sensor_drift": "other form: exponential warm-up drift",
                "outside": "hand tremor (6 Hz) superposed on the force"},
     "actuator": {"hysteresis": "library form, random share and threshold",
@@ -191,7 +194,9 @@ class _Needle:
             depth = rng.uniform(7e-3, 13e-3)
             inserting = velocity > 0
             ramp = np.clip((z - (depth - 1e-3)) / 1e-3, 0.0, 1.0) * (z <= depth) * inserting
-            force = force + 0.02 * ramp
+            # after the rupture the tip has to re-engage the tissue: a dip that recovers over 0.4 mm
+            dip = np.exp(-np.clip(z - depth, 0.0, None) / 0.4e-3) * (z > depth) * inserting
+            force = force + 0.02 * ramp - 0.012 * dip
         if "sensor_drift" in label:
             force = force + _drift(t, rng, rng.choice([-1, 1]) * 0.006)
         if "outside" in label:
@@ -311,6 +316,18 @@ def _noisy(signal, sigma, rng):
     return step * np.round((signal + white + coloured + offset) / step)
 
 
+def _unabsorbed(subject, table, case) -> np.ndarray:
+    """The part of a noise-free effect that a refit of the nominal model cannot absorb.
+
+    SNR is defined on this part: an effect a parameter change explains is invisible as
+    physics, however large it is.
+    """
+    recording = check_recording(table, case.kind)
+    nominal = INFUSION_NOMINAL if case.kind == "infusion" else subject.base
+    baseline = Problem(subject, recording, None).fit(nominal, {})
+    return recording.table[recording.measured].to_numpy() - baseline.prediction
+
+
 def generate(case: BlindCase):
     """(recording, held-out recording, true effect window [s] or None) of a case."""
     rng = np.random.default_rng(case.seed)
@@ -329,8 +346,10 @@ def generate(case: BlindCase):
             if case.label:
                 effect = affected - clean
                 active = np.abs(effect) > 0.1 * np.abs(effect).max()
-                sigma = float(np.sqrt(np.mean(effect[active] ** 2)) / case.snr)
                 window = (float(t[np.argmax(active)]), float(t[active.size - 1 - np.argmax(active[::-1])]))
+                visible = _unabsorbed(subject, generator.table(inputs, affected), case)
+                shown = np.abs(visible) > 0.1 * np.abs(visible).max()
+                sigma = float(np.sqrt(np.mean(visible[shown] ** 2)) / case.snr)
         recordings.append(check_recording(generator.table(inputs, _noisy(affected, sigma, rng)), case.kind))
     return recordings[0], recordings[1], window
 

@@ -14,16 +14,21 @@
    n·(1−ρ)/(1+ρ) independent ones; σ, ρ are those of the best held-out residual, one
    noise model for every candidate. A mechanism is accepted if its evidence exceeds
    :data:`EVIDENCE_NATS` *and* it cuts the held-out RMSE by at least
-   :data:`MIN_IMPROVEMENT`. When mismatch remains after the best single mechanism, pairs
+   :data:`MIN_IMPROVEMENT` (or, for a local effect, the squared error inside the held-out
+   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When mismatch remains after the best single mechanism, pairs
    with it are tried against the same rule, relative to the single.
 5. **Verdict**: the accepted mechanism(s); ``none`` when the refitted nominal model
    leaves no significant mismatch; ``unexplained`` when significant mismatch remains
-   (windows above the noise, and a held-out RMSE more than :data:`MIN_IMPROVEMENT` above
-   the residual's robust noise level) that no mechanism of the library removes.
+   that no mechanism of the library removes: windows above the noise with a held-out
+   RMSE more than :data:`MIN_IMPROVEMENT` above the residual's robust noise level, or a
+   periodic disturbance (a spectral line at the same frequency in the fitted and the
+   held-out residual, :func:`.locate.periodic_line`), or a residual that a black-box
+   regression on the recorded inputs predicts on held-out data (:func:`input_locked`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -32,11 +37,13 @@ from scipy.optimize import least_squares
 
 from tissue_models.validation import ParameterError
 
-from .locate import mismatch_windows, noise_model
+from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording
 
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
-MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE
+MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
+MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out mismatch windows
+LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 HOLDOUT_BLOCKS = 8
 NOMINAL_EVALUATIONS = 120  # simulations for the nominal refit
@@ -127,8 +134,9 @@ class Problem:
 
     def fit(self, mechanisms, start: dict, max_evaluations: int = NOMINAL_EVALUATIONS) -> Model:
         free = _free_parameters(self.subject, mechanisms)
-        grid = [item for item in free if item.name in getattr(self.subject, "grid_parameters", ())]
-        smooth = [item for item in free if item not in grid]
+        scans = {name: scan for name, scan in self.subject.scans(self.prepared).items()
+                 if name in {item.name for item in free}}
+        smooth = [item for item in free if item.name not in scans or scans[item.name][1]]
         values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))
                   for item in free}
         mask = self.fit_mask
@@ -161,16 +169,18 @@ class Problem:
                 x = best[1] if best[1] is not None else x0
             values.update({item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
 
-        for item in grid:  # scan whole control periods, then refit the rest at the best one
-            period = float(self.prepared.get("dt", 1e-3))
-            options = period * np.arange(0, int(round(item.high / period)) + 1)
-            costs = []
-            for option in options:
-                values[item.name] = float(option)
-                simulated = self.simulate(values, mechanisms)
-                error = np.inf if simulated is None else (self.measured - simulated)[mask]
-                costs.append(float(np.sum((error - np.mean(error)) ** 2)))
-            values[item.name] = float(options[int(np.argmin(costs))])
+        def cost(trial):
+            simulated = self.simulate(trial, mechanisms)
+            if simulated is None:
+                return np.inf
+            error = (self.measured - simulated)[mask]
+            return float(np.sum((error - np.mean(error)) ** 2))
+
+        # Parameters that move events (a puncture depth, a delay of whole periods) have no
+        # useful derivative: they are scanned first, then refined with the rest if smooth.
+        for name, (options, _) in scans.items():
+            costs = [cost(dict(values, **{name: float(option)})) for option in options]
+            values[name] = float(options[int(np.argmin(costs))])
         solve()
         return self._model(frozenset(mechanisms), values, evaluations)
 
@@ -206,10 +216,32 @@ def evidence_nats(reference: Model, candidate: Model, noise: tuple[float, float]
     return float(gain / (2.0 * variance))
 
 
-def _clear_win(reference: Model, candidate: Model, noise) -> tuple[float, bool]:
+def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[float, bool]:
+    """Evidence, and whether it is a clear win: enough evidence and a practical gain.
+
+    The gain is a :data:`MIN_IMPROVEMENT` lower held-out RMSE, or, for an effect confined
+    to a few windows of the held-out residual (``local``, a mask), a :data:`MIN_LOCAL_GAIN`
+    lower squared error inside them.
+    """
     evidence = evidence_nats(reference, candidate, noise)
     better = candidate.rmse_holdout <= (1.0 - MIN_IMPROVEMENT) * reference.rmse_holdout
+    if local is not None and local.any():
+        inside = np.sum(reference.holdout_residual[local] ** 2)
+        better = better or np.sum(candidate.holdout_residual[local] ** 2) <= (1.0 - MIN_LOCAL_GAIN) * inside
     return evidence, bool(evidence > EVIDENCE_NATS and better)
+
+
+def _holdout_windows(problem: Problem, model: Model) -> np.ndarray:
+    """Mask over the held-out samples: the significant mismatch windows of ``model``'s held-out residual."""
+    if problem.holdout is None:
+        t = problem.recording.table["t_s"].to_numpy()[problem.holdout_mask]
+    else:
+        t = problem.holdout[0].table["t_s"].to_numpy()[problem.holdout_mask]
+    window = int(np.clip(t.size // 200, 10, 500))
+    mask = np.zeros(t.size, dtype=bool)
+    for item in significant(mismatch_windows(t, model.holdout_residual, window=window)):
+        mask |= (t >= item["t_start_s"]) & (t <= item["t_end_s"])
+    return mask
 
 
 def _noise(models) -> tuple[float, float]:
@@ -245,6 +277,57 @@ def _windows(problem: Problem, model: Model, phase, regimes) -> list:
     return found
 
 
+def _periodic(problem: Problem, model: Model) -> dict | None:
+    """A periodic disturbance: one spectral line, at the same frequency on fitted and held-out data."""
+    t = problem.recording.table["t_s"].to_numpy()
+    residual = np.where(problem.fit_mask, problem.measured - model.prediction, np.nan)
+    frequency, p_fit, share = periodic_line(t, residual)
+    if problem.holdout is None:
+        held_t = t[problem.holdout_mask]
+    else:
+        held_t = problem.holdout[0].table["t_s"].to_numpy()[problem.holdout_mask]
+    held_frequency, p_held, _ = periodic_line(held_t, model.holdout_residual)
+    if p_fit > LINE_P or p_held > LINE_P or abs(held_frequency - frequency) > 0.05 * frequency:
+        return None
+    return {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "phase": "whole recording",
+            "regime": f"periodic at {frequency:.3g} Hz", "share_of_error": share}
+
+
+def _features(recording: Recording) -> np.ndarray:
+    """Regressors from the recorded inputs: each input, its rate, its magnitude, and a constant."""
+    table = recording.table
+    t = table["t_s"].to_numpy()
+    columns = [np.ones(t.size)]
+    for name in table.columns:
+        if name in ("t_s", recording.measured):
+            continue
+        value = table[name].to_numpy()
+        scale = np.std(value) or 1.0
+        rate = np.gradient(value, t)
+        columns += [value / scale, np.abs(value) / scale, rate / (np.std(rate) or 1.0)]
+    return np.column_stack(columns)
+
+
+def input_locked(problem: Problem, model: Model, noise) -> bool:
+    """Whether the residual is predictable from the recorded inputs on held-out data.
+
+    A linear regression of the fitted residual on the inputs (:func:`_features`) is a
+    black box, never a diagnosis; but if it wins clearly on held-out data (the same rule
+    as a mechanism), the model misses something systematic.
+    """
+    features = _features(problem.recording)
+    residual = problem.measured - model.prediction
+    coefficients, *_ = np.linalg.lstsq(features[problem.fit_mask], residual[problem.fit_mask], rcond=None)
+    if problem.holdout is None:
+        predicted = (features @ coefficients)[problem.holdout_mask]
+    else:
+        predicted = (_features(problem.holdout[0]) @ coefficients)[problem.holdout_mask]
+        predicted = predicted - predicted.mean()
+    corrected = dataclasses.replace(model, holdout_residual=model.holdout_residual - predicted,
+                                    rmse_holdout=float(np.sqrt(np.mean((model.holdout_residual - predicted) ** 2))))
+    return _clear_win(model, corrected, noise)[1]
+
+
 def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout: Recording | None = None,
              progress=None) -> Diagnosis:
     """The whole diagnosis of ``recording`` against ``subject``'s model (see the module text)."""
@@ -267,7 +350,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         say(f"trying {mechanism}")
         fitted.append(problem.fit(nominal | {mechanism}, baseline.values, CANDIDATE_EVALUATIONS))
     noise = _noise([baseline, *fitted])
-    candidates = [[model, *_clear_win(baseline, model, noise)] for model in fitted]
+    local = _holdout_windows(problem, baseline)
+    candidates = [[model, *_clear_win(baseline, model, noise, local)] for model in fitted]
     accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
     improved = accepted[0][0] if accepted else None
     if improved is not None and significant(_windows(problem, improved, phase, regimes)):
@@ -285,10 +369,16 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 improved = pair
     final = improved or baseline
     remaining = significant(_windows(problem, final, phase, regimes))
+    line = _periodic(problem, baseline)
+    if line is not None:
+        mismatch.append(line)
     if improved is not None:
         verdict = "+".join(sorted(improved.mechanisms - nominal))
+    elif line is not None or (significant(mismatch) and above_noise(baseline)) or input_locked(problem, baseline,
+                                                                                                 noise):
+        verdict = "unexplained"
     else:
-        verdict = "unexplained" if significant(mismatch) and above_noise(baseline) else "none"
+        verdict = "none"
     diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, list(recording.warnings))

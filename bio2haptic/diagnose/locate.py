@@ -65,3 +65,38 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
         found.append({"t_start_s": float(t[start]), "t_end_s": float(t[end - 1]), "phase": common,
                       "share_of_error": float(squared[start:end].sum() / total)})
     return sorted(found, key=lambda item: -item["share_of_error"])
+
+
+
+LINE_NEIGHBOURS = 10  # ordinates on each side that set the local spectral level
+
+
+def periodic_line(t_s, residual) -> tuple[float, float, float]:
+    """The strongest spectral line of a residual: (frequency [Hz], p-value, share of its variance).
+
+    Each periodogram ordinate is compared with the mean of its 2w = 20 neighbours, the
+    local level of a smooth (coloured-noise) spectrum. Under such noise the ordinates are
+    independent exponentials, so the ratio is F(2, 4w)-distributed, P(ratio > x) =
+    (1 + x/(2w))^(−2w), and the largest of m ratios exceeds x with probability at most m
+    times that (a local-level form of Fisher's 1929 g test for periodicity, Proc R Soc A
+    125:54).
+    Uneven or gapped samples are used as if evenly spaced at their median step.
+    """
+    t = np.asarray(t_s, dtype=float)
+    r = np.asarray(residual, dtype=float)
+    keep = np.isfinite(r)
+    t, r = t[keep], r[keep] - np.mean(r[keep])
+    w = LINE_NEIGHBOURS
+    power = np.abs(np.fft.rfft(r)) ** 2
+    if power.size < 4 * w:
+        return float("nan"), 1.0, 0.0
+    ordinates = np.arange(w, power.size - w)
+    window = np.convolve(power, np.ones(2 * w + 1), mode="same")
+    neighbours = (window[ordinates] - power[ordinates]) / (2 * w)
+    ratio = power[ordinates] / np.maximum(neighbours, 1e-300)
+    best = int(np.argmax(ratio))
+    p_value = float(min(1.0, ordinates.size * (1.0 + ratio[best] / (2 * w)) ** (-2 * w)))
+    peak = ordinates[best]
+    frequency = peak / (r.size * float(np.median(np.diff(t))))
+    share = float(power[peak - 1: peak + 2].sum() / power[1:].sum())
+    return float(frequency), p_value, share

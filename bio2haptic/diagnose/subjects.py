@@ -7,7 +7,8 @@ their ranges, and labels every sample with its phase and regimes, so a mismatch 
 reported as "falling branch at high rate" or "after the pump stops".
 
 Ranges are physical ranges of the parameter checks, narrowed to what a recording of the
-kind can tell apart; ``log`` parameters are fitted on their logarithm.
+kind can tell apart; ``log`` parameters are fitted on their logarithm. ``scans`` names
+the parameters that move events in time, which are scanned over a grid first.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class InfusionSubject:
         "strain_dependent_permeability": (Free("strain_coefficient_M", 0.1, 40.0),),
         "cavity_compliance": (),
         "backflow": (Free("backflow_conductance_m3_Pa_s", 1e-16, 1e-11), Free("backflow_opening_Pa", 10.0, 3e4)),
-        "line_compliance": (Free("line_compliance_m3_Pa", 1e-15, 1e-10),),
+        "line_compliance": (Free("line_compliance_m3_Pa", 1e-15, 1e-10), Free("line_resistance_Pa_s_m3", 1e8, 1e14)),
         "tissue_viscoelasticity": (Free("viscoelastic_fraction", 0.05, 20.0), Free("viscoelastic_time_s", 2.0, 3000.0)),
         "sensor_drift": (Free("sensor_drift_Pa_s", -5.0, 5.0, log=False),),
     }
@@ -72,6 +73,9 @@ class InfusionSubject:
 
     def initial(self, name):
         return getattr(self.parameters, name)
+
+    def scans(self, prepared) -> dict:
+        return {}
 
     def prepare(self, recording: Recording) -> dict:
         t = recording.table["t_s"].to_numpy()
@@ -105,6 +109,9 @@ SCALES = {  # nominal needle parameters: one factor on each force family of ever
 }
 
 
+MEMBRANE_START_DIMPLING_M = 1e-3
+
+
 class NeedleSubject:
     kind = "needle"
     library = ("tissue_relaxation", "velocity_dependent_friction", "extra_membrane", "sensor_drift")
@@ -115,7 +122,8 @@ class NeedleSubject:
         "tissue_relaxation": (Free("relaxation_g1", 0.02, 0.6, log=False), Free("relaxation_tau1_s", 0.05, 5.0),
                               Free("relaxation_g2", 0.02, 0.38, log=False), Free("relaxation_tau2_s", 5.0, 300.0)),
         "velocity_dependent_friction": (Free("viscous_friction_scale", 0.05, 50.0),),
-        "extra_membrane": (Free("extra_membrane_rupture_force_N", 0.002, 0.5),
+        "extra_membrane": (Free("extra_membrane_depth_m", 1e-4, 0.3, log=False),
+                           Free("extra_membrane_rupture_force_N", 0.002, 0.5),
                            Free("extra_membrane_stiffness_a2_N_m2", 100.0, 1e5)),
         "sensor_drift": (Free("sensor_drift_N_s", -0.01, 0.01, log=False),),
     }
@@ -124,7 +132,19 @@ class NeedleSubject:
         self.parameters = parameters or load_needle_parameters("needle_brain").values
 
     def initial(self, name):
+        if name == "extra_membrane_stiffness_a2_N_m2":  # start: rupture after 1 mm of dimpling, a local event
+            return self.parameters.extra_membrane_rupture_force_N / MEMBRANE_START_DIMPLING_M**2
         return 1.0 if name in SCALES else getattr(self.parameters, name)
+
+    def scans(self, prepared) -> dict:
+        """Rupture forces move the punctures and the extra membrane's depth places one.
+
+        Both shift events in time, so they are scanned before any derivative is taken: the
+        rupture factor then refined, the depth kept on its 0.25 mm grid.
+        """
+        z = prepared["motion"].z_m
+        depths = np.arange(max(z.min(), 0.0) + 0.5e-3, z.max() - 0.25e-3, 0.25e-3)
+        return {"rupture_scale": (np.geomspace(0.4, 2.5, 25), True), "extra_membrane_depth_m": (depths, False)}
 
     def prepare(self, recording: Recording) -> dict:
         t = recording.table["t_s"].to_numpy()
@@ -176,13 +196,16 @@ class ActuatorSubject:
         "speed_dependent_viscous": (Free("fluid_viscosity_40C_Pa_s", 0.005, 5.0),),
         "magnetic_saturation": (Free("saturation_ampere_turns", 100.0, 2000.0),),
     }
-    grid_parameters = {"sensor_delay_s"}  # whole control periods: scanned, not differentiated
 
     def __init__(self, parameters: ActuatorParameters | None = None):
         self.parameters = parameters or load_actuator_parameters().values
 
     def initial(self, name):
         return getattr(self.parameters, name)
+
+    def scans(self, prepared) -> dict:
+        """The sensor delay in whole control periods: scanned, not differentiated."""
+        return {"sensor_delay_s": (prepared["dt"] * np.arange(0, int(0.05 / prepared["dt"]) + 1), False)}
 
     def prepare(self, recording: Recording) -> dict:
         table = recording.table
@@ -238,6 +261,9 @@ class DamperSubject:
 
     def initial(self, name):
         return getattr(self.parameters, name)
+
+    def scans(self, prepared) -> dict:
+        return {}
 
     def prepare(self, recording: Recording) -> dict:
         table = recording.table

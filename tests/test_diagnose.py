@@ -1,0 +1,96 @@
+"""The diagnosis end to end: verdicts, report schema, CLI behaviour, and a reduced blind benchmark."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bio2haptic.actuator.damper import damper_force
+from bio2haptic.cli import main
+from bio2haptic.diagnose.blind import cases, run_case, score
+from bio2haptic.diagnose.engine import diagnose
+from bio2haptic.diagnose.recording import check_recording
+from bio2haptic.diagnose.report import report_dict
+from bio2haptic.diagnose.subjects import DamperSubject
+
+NOISE_N = 15.0
+
+
+def damper_recording(mechanisms, frequency_Hz=1.0, seed=0):
+    subject = DamperSubject()
+    truth = dataclasses.replace(subject.parameters, viscous_N_s_m=2600.0, yield_force_per_command_N=1500.0)
+    t = np.arange(0.0, 6.0, 1e-3)
+    x = 0.01 * np.sin(2 * np.pi * frequency_Hz * t)
+    command = 0.3 + 0.3 * (np.sin(2 * np.pi * 0.5 * t) > 0) + 0.2 * (t > 3.0)
+    force = damper_force(truth, mechanisms, t, command, x, np.gradient(x, t))
+    force = force + np.random.default_rng(seed).normal(0.0, NOISE_N, t.size)
+    return pd.DataFrame({"t_s": t, "i_A": command, "x_m": x, "F_N": force})
+
+
+@pytest.fixture(scope="module")
+def hysteretic():
+    return diagnose(DamperSubject(), check_recording(damper_recording(("hysteresis",))),
+                    holdout=check_recording(damper_recording(("hysteresis",), frequency_Hz=1.7, seed=1)))
+
+
+def test_bingham_recording_needs_no_mechanism():
+    d = diagnose(DamperSubject(), check_recording(damper_recording(())))
+    assert d.verdict == "none"
+    assert d.baseline.rmse_holdout < 1.1 * NOISE_N
+    assert d.baseline.values["viscous_N_s_m"] == pytest.approx(2600.0, rel=0.05)  # the refit absorbed it
+    assert not any(accepted for _, _, accepted in d.candidates)
+
+
+def test_hidden_hysteresis_is_named_located_and_refitted(hysteretic):
+    d = hysteretic
+    assert d.verdict == "hysteresis"
+    assert d.improved.rmse_holdout < 0.3 * d.baseline.rmse_holdout
+    assert d.improved.values["preyield_displacement_m"] == pytest.approx(0.5e-3, rel=0.1)
+    # the mismatch sits where the velocity reverses: the pre-yield regime
+    assert d.mismatch and all("low speed" in w["regime"] or "pre-yield" in w["regime"] for w in d.mismatch[:3])
+
+
+def test_report_follows_the_documented_schema(hysteretic):
+    report = json.loads(json.dumps(report_dict(hysteretic)))
+    assert {"kind", "verdict", "mismatch", "baseline", "candidates", "improved", "explanation"} <= set(report)
+    assert set(report["mismatch"][0]) == {"t_start_s", "t_end_s", "phase", "regime", "share_of_error"}
+    assert {"params", "rmse_fit", "rmse_holdout"} <= set(report["baseline"])
+    assert {"mechanism", "params", "rmse_fit", "rmse_holdout", "evidence", "accepted"} == set(report["candidates"][0])
+    assert report["improved"]["mechanisms"] == ["hysteresis"]
+    assert "hysteresis" in report["explanation"]
+
+
+def test_cli_writes_report_and_figure_and_refuses_bad_input(tmp_path, capsys):
+    recording = tmp_path / "damper.csv"
+    damper_recording(("field_lag",)).to_csv(recording, index=False)
+    report, figure = tmp_path / "report.json", tmp_path / "diagnosis.png"
+    assert main(["diagnose", str(recording), "--kind", "damper", "--json", str(report), "--figure", str(figure)]) == 0
+    assert json.loads(report.read_text())["verdict"] == "field_lag"
+    assert figure.stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "verdict         field_lag" in out
+    before = report.read_text()
+    assert main(["diagnose", str(recording), "--kind", "damper", "--json", str(report)]) == 2  # no --force
+    assert report.read_text() == before
+    assert main(["diagnose", str(recording), "--kind", "needle"]) == 2  # missing z_m
+    assert "needs column(s) ['z_m']" in capsys.readouterr().err
+    assert main(["diagnose", str(tmp_path / "missing.csv"), "--kind", "damper"]) == 2
+    assert main(["diagnose", str(recording), "--case", "full_procedure"]) == 2  # not a diagnosable case
+
+
+def test_reduced_blind_benchmark_scores():
+    """Per kind: the first null case and the SNR-8 cases of the first two library mechanisms."""
+    chosen = []
+    for kind in ("infusion", "needle", "actuator", "damper"):
+        of_kind = [case for case in cases() if case.kind == kind]
+        chosen.append(next(case for case in of_kind if not case.label))
+        singles = [case for case in of_kind if len(case.label) == 1 and case.label != ("outside",)]
+        first_two = list(dict.fromkeys(case.label for case in singles))[:2]
+        chosen += [case for case in singles if case.label in first_two and case.snr == 8.0]
+    results = [run_case(case) for case in chosen]
+    scores = score(results)
+    assert scores["false_naming_null"] == 0.0
+    assert scores["top1_single_snr_ge_2"] >= 0.75, results
+    assert scores["median_holdout_ratio_effects"] <= 0.7
