@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from bio2haptic.diagnose.locate import mismatch_windows, noise_model
+from bio2haptic.diagnose.locate import mismatch_windows, noise_model, periodic_line
 
 
 def ar1_noise(n, rho, sigma, seed):
@@ -40,3 +40,14 @@ def test_noise_alone_gives_no_windows_white_or_coloured():
     false_alarms = sum(bool(mismatch_windows(t, ar1_noise(t.size, rho, 5.0, seed)))
                        for seed in range(20) for rho in (0.0, 0.8))
     assert false_alarms <= 2  # of 40 noise-only residuals
+
+
+def test_periodic_line_is_rare_in_coloured_noise_and_found_when_present():
+    t = np.arange(6000) * 1e-3
+    white = np.random.default_rng(9)
+    p_values = [periodic_line(t, ar1_noise(t.size, 0.9, 1.0, seed) + white.normal(0.0, 1.0, t.size))[1]
+                for seed in range(100)]
+    assert np.mean(np.array(p_values) < 1e-3) <= 0.02  # the level is a bound over all ordinates
+    tremor = ar1_noise(t.size, 0.9, 1.0, 200) + white.normal(0.0, 1.0, t.size) + 1.0 * np.sin(2 * np.pi * 6.0 * t)
+    frequency, p_value, share = periodic_line(t, tremor)
+    assert abs(frequency - 6.0) < 0.2 and p_value < 1e-6 and share > 0.05

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.signal import lfilter
 
 from tissue_models.parameters import ParameterSet, load_parameter_set
 from tissue_models.validation import ParameterError, check_mechanisms, check_range, store_floats
@@ -66,11 +67,16 @@ def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[Damper
 
 
 def _first_order_lag(t_s: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
-    """Exact zero-order-hold response of τ·dy/dt = u − y on the recording's (possibly uneven) times."""
-    decay = np.exp(-np.diff(t_s) / tau_s)
+    """Exact zero-order-hold response of τ·dy/dt = u − y, starting at y = u(0)."""
+    steps = np.diff(t_s)
+    if np.ptp(steps) <= 1e-9 * steps.mean():  # even sampling: one linear filter
+        decay = float(np.exp(-steps.mean() / tau_s))
+        y, _ = lfilter([0.0, 1.0 - decay], [1.0, -decay], u, zi=[decay * u[0]])
+        return y
+    decay = np.exp(-steps / tau_s)
     y = np.empty_like(u)
     y[0] = u[0]
-    for index in range(1, u.size):  # a recurrence; 1e5 samples take about 30 ms
+    for index in range(1, u.size):
         y[index] = y[index - 1] * decay[index - 1] + u[index - 1] * (1.0 - decay[index - 1])
     return y
 

@@ -45,7 +45,7 @@ COLOURED_RHO = 0.9
 
 EFFECT_FORMS = {
     "infusion": {"backflow": "other form: leak ∝ (p − p_open)^1.5",
-                 "line_compliance": "other form: pump flow through a second-order lag",
+                 "line_compliance": "library form, random compliance and resistance (a flow lag is not what a line does)",
                  "tissue_viscoelasticity": "library form, random fraction and time",
                  "sensor_drift": "other form: exponential warm-up drift",
                  "outside": "respiratory pressure oscillation (0.25 Hz)"},
@@ -145,17 +145,18 @@ class _Infusion:
             p = dataclasses.replace(p, viscoelastic_fraction=rng.uniform(0.5, 2.0),
                                     viscoelastic_time_s=rng.uniform(30.0, 200.0))
         if "line_compliance" in label:
-            tau = rng.uniform(15.0, 40.0)
-            flow = _lag(t, _lag(t, flow, tau), tau)
+            mechanisms.add("line_compliance")
+            p = dataclasses.replace(p, line_compliance_m3_Pa=rng.uniform(2e-12, 1e-11),
+                                    line_resistance_Pa_s_m3=10 ** rng.uniform(9.0, 11.0))
         pressure = InfusionModel(p, mechanisms=frozenset(mechanisms)).solve(FlowSchedule.from_series(t, flow), t)
-        pressure = pressure.tip_pressure_Pa
+        pressure = pressure.measured_pressure_Pa
         if "backflow" in label:
-            opening = 0.6 * pressure.max()
+            opening = rng.uniform(1500.0, 1900.0)  # Pa, below the plateaus of 2.2-2.6 kPa
             for _ in range(3):  # fixed point of the leak that the pressure opens
                 leak = 3e-14 * np.clip(pressure - opening, 0.0, None) ** 1.5 / np.sqrt(500.0)
                 reduced = np.clip(flow - leak, 0.0, None)
                 pressure = InfusionModel(p, mechanisms=frozenset(mechanisms)).solve(
-                    FlowSchedule.from_series(t, reduced), t).tip_pressure_Pa
+                    FlowSchedule.from_series(t, reduced), t).measured_pressure_Pa
         if "sensor_drift" in label:
             pressure = pressure + _drift(t, rng, rng.choice([-1, 1]) * 100.0)
         if "outside" in label:

@@ -6,7 +6,10 @@
 2. **Locate** where the refitted model's residual stands out of its AR(1) noise
    (:mod:`.locate`), by phase and regime.
 3. **Name**: each library mechanism not already in the model is switched on and the
-   model refitted jointly. Candidates are scored on held-out data — a second recording
+   model refitted jointly (a new parameter first scanned over its range). If a
+   candidate wins, the nominal model is refitted from the candidate's values of the
+   nominal parameters, so no candidate wins by a better optimum of parameters the
+   nominal model has too. Candidates are scored on held-out data — a second recording
    with a different input, or else interleaved blocks of this one (8 blocks, the odd
    ones held out, so the score never rests on the tail alone).
 4. **Evidence** is a log-likelihood ratio [nats] of the held-out residuals under AR(1)
@@ -47,9 +50,12 @@ LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodi
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 HOLDOUT_BLOCKS = 8
 NOMINAL_EVALUATIONS = 120  # simulations for the nominal refit
-CANDIDATE_EVALUATIONS = 60  # for each candidate, which starts from the refitted nominal values
+CANDIDATE_EVALUATIONS = 60
+REFIT_ROUNDS = 2  # nominal refits from a winning candidate's values (see diagnose)  # for each candidate, which starts from the refitted nominal values
 FAILED = 1e9  # residual value where the model refuses the parameters
-FINITE_STEP = 3e-3  # of a parameter's (log) range: about 2 % of the value over three decades
+EXPLORE_UNITS = (0.1, 0.3, 0.5, 0.7, 0.9)  # places in a new parameter's range tried before the fit
+FINITE_STEP = 1e-2  # of a parameter's (log) range: a step that spans the roughness of event-driven costs
+RESTARTS = 4  # least-squares runs, each from the last one's best point
 
 
 @dataclass
@@ -134,9 +140,13 @@ class Problem:
 
     def fit(self, mechanisms, start: dict, max_evaluations: int = NOMINAL_EVALUATIONS) -> Model:
         free = _free_parameters(self.subject, mechanisms)
-        scans = {name: scan for name, scan in self.subject.scans(self.prepared).items()
-                 if name in {item.name for item in free}}
-        smooth = [item for item in free if item.name not in scans or scans[item.name][1]]
+        names = {item.name for item in free}
+        # a scan is over one parameter or a joint grid of several (a tuple of names)
+        scans = {key: scan for key, scan in self.subject.scans(self.prepared).items()
+                 if set(key if isinstance(key, tuple) else (key,)) <= names}
+        scanned = {name: refine for key, (_, refine) in scans.items()
+                   for name in (key if isinstance(key, tuple) else (key,))}
+        smooth = [item for item in free if scanned.get(item.name, True)]
         values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))
                   for item in free}
         mask = self.fit_mask
@@ -160,13 +170,25 @@ class Problem:
             return error
 
         def solve():
+            """Least squares, restarted from its own result while that still helps.
+
+            Event-driven models (punctures) make the cost rough; the trust region then
+            stops early, and a restart with a fresh one goes on down the valley.
+            """
             if not smooth:
                 return
-            x0 = np.clip([_to_unit(item, values[item.name]) for item in smooth], 1e-6, 1.0 - 1e-6)
-            try:
-                x = least_squares(residual, x0, bounds=(0.0, 1.0), diff_step=FINITE_STEP, x_scale=1.0).x
-            except _Budget:
-                x = best[1] if best[1] is not None else x0
+            x = np.clip([_to_unit(item, values[item.name]) for item in smooth], 1e-6, 1.0 - 1e-6)
+            previous = np.inf
+            for _ in range(RESTARTS):
+                try:
+                    x = least_squares(residual, x, bounds=(0.0, 1.0), diff_step=FINITE_STEP, x_scale=1.0).x
+                except _Budget:
+                    x = best[1] if best[1] is not None else x
+                    break
+                if best[0] > (1.0 - 1e-3) * previous:
+                    break
+                previous = best[0]
+                x = best[1]
             values.update({item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
 
         def cost(trial):
@@ -178,9 +200,22 @@ class Problem:
 
         # Parameters that move events (a puncture depth, a delay of whole periods) have no
         # useful derivative: they are scanned first, then refined with the rest if smooth.
-        for name, (options, _) in scans.items():
-            costs = [cost(dict(values, **{name: float(option)})) for option in options]
-            values[name] = float(options[int(np.argmin(costs))])
+        # A fit that starts from fitted values scans only its new parameters.
+        for key, (options, _) in scans.items():
+            group = key if isinstance(key, tuple) else (key,)
+            if set(group) & set(start):
+                continue
+            trials = [dict(zip(group, np.atleast_1d(option).astype(float))) for option in options]
+            costs = [cost(dict(values, **trial)) for trial in trials]
+            values.update(trials[int(np.argmin(costs))])
+        # The parameters the start does not give (a new mechanism's) get a coarse scan over
+        # their range first, one at a time, so the local fit starts in the right basin.
+        for item in smooth:
+            if item.name in start or item.name in scanned:
+                continue
+            options = [values[item.name]] + [_from_unit(item, x) for x in EXPLORE_UNITS]
+            costs = [cost(dict(values, **{item.name: option})) for option in options]
+            values[item.name] = float(options[int(np.argmin(costs))])
         solve()
         return self._model(frozenset(mechanisms), values, evaluations)
 
@@ -350,9 +385,23 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         say(f"trying {mechanism}")
         fitted.append(problem.fit(nominal | {mechanism}, baseline.values, CANDIDATE_EVALUATIONS))
     noise = _noise([baseline, *fitted])
-    local = _holdout_windows(problem, baseline)
-    candidates = [[model, *_clear_win(baseline, model, noise, local)] for model in fitted]
-    accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
+    nominal_names = {item.name for item in _free_parameters(subject, nominal)}
+    for _ in range(REFIT_ROUNDS):
+        local = _holdout_windows(problem, baseline)
+        candidates = [[model, *_clear_win(baseline, model, noise, local)] for model in fitted]
+        accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
+        if not accepted:
+            break
+        # A candidate may win only because its fit found better values of the nominal
+        # parameters: refit the nominal model from there; if it improves, it is the new
+        # baseline and every candidate is judged against it again.
+        say("refitting the nominal model from the best candidate's values")
+        start = {name: value for name, value in accepted[0][0].values.items() if name in nominal_names}
+        again = problem.fit(nominal, start)
+        if again.rmse_fit >= baseline.rmse_fit:
+            break
+        baseline = again
+        mismatch = _windows(problem, baseline, phase, regimes)
     improved = accepted[0][0] if accepted else None
     if improved is not None and significant(_windows(problem, improved, phase, regimes)):
         best_single = improved

@@ -137,14 +137,16 @@ class NeedleSubject:
         return 1.0 if name in SCALES else getattr(self.parameters, name)
 
     def scans(self, prepared) -> dict:
-        """Rupture forces move the punctures and the extra membrane's depth places one.
+        """Rupture force and contact stiffness move the punctures; the extra membrane's depth places one.
 
-        Both shift events in time, so they are scanned before any derivative is taken: the
-        rupture factor then refined, the depth kept on its 0.25 mm grid.
+        They shift events in time, so they are scanned before any derivative is taken: the
+        factors then refined, the depth kept on its 0.25 mm grid.
         """
         z = prepared["motion"].z_m
         depths = np.arange(max(z.min(), 0.0) + 0.5e-3, z.max() - 0.25e-3, 0.25e-3)
-        return {"rupture_scale": (np.geomspace(0.4, 2.5, 25), True), "extra_membrane_depth_m": (depths, False)}
+        factors = np.geomspace(0.5, 2.0, 13)
+        pairs = [(stiffness, rupture) for stiffness in factors for rupture in factors]  # they trade off
+        return {("stiffness_scale", "rupture_scale"): (pairs, True), "extra_membrane_depth_m": (depths, False)}
 
     def prepare(self, recording: Recording) -> dict:
         t = recording.table["t_s"].to_numpy()
