@@ -94,3 +94,26 @@ def test_reduced_blind_benchmark_scores():
     assert scores["false_naming_null"] == 0.0
     assert scores["top1_single_snr_ge_2"] >= 0.75, results
     assert scores["median_holdout_ratio_effects"] <= 0.7
+
+
+def test_case_file_sets_the_nominal_model_and_hidden_creep_is_found(tmp_path, capsys, white_matter):
+    """infusion_medium already has strain-dependent permeability and cavity compliance on."""
+    from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel
+    from tissue_models.schedules import FlowSchedule
+
+    t = np.arange(0.0, 1200.0, 2.0)
+    schedule = FlowSchedule.constant(1e-10, 600.0, 600.0)
+    creeping = dataclasses.replace(white_matter, viscoelastic_fraction=1.5, viscoelastic_time_s=80.0)
+    pressure = InfusionModel(creeping, mechanisms=DEFAULT_MECHANISMS | {"tissue_viscoelasticity"}).solve(
+        schedule, t).measured_pressure_Pa
+    noisy = pressure + np.random.default_rng(4).normal(0.0, 5.0, t.size)
+    recording = tmp_path / "infusion.csv"
+    pd.DataFrame({"t_s": t, "Q_m3_s": schedule.flow_at(t), "p_Pa": noisy}).to_csv(recording, index=False)
+    report = tmp_path / "report.json"
+    assert main(["diagnose", str(recording), "--case", "infusion_medium", "--json", str(report)]) == 0
+    result = json.loads(report.read_text())
+    assert result["nominal_mechanisms"] == ["cavity_compliance", "strain_dependent_permeability"]
+    assert {c["mechanism"] for c in result["candidates"]} >= {"backflow", "line_compliance", "tissue_viscoelasticity",
+                                                             "sensor_drift"}
+    assert result["verdict"] == "tissue_viscoelasticity"
+    assert result["improved"]["rmse_holdout"] < 0.7 * result["baseline"]["rmse_holdout"]

@@ -51,6 +51,7 @@ MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported
 HOLDOUT_BLOCKS = 8
 NOMINAL_EVALUATIONS = 120  # simulations for the nominal refit
 CANDIDATE_EVALUATIONS = 60
+FAR_FACTOR = 2.0  # a refit that moves a parameter this far may be absorbing missing physics
 REFIT_ROUNDS = 2  # nominal refits from a winning candidate's values (see diagnose)  # for each candidate, which starts from the refitted nominal values
 FAILED = 1e9  # residual value where the model refuses the parameters
 EXPLORE_UNITS = (0.1, 0.3, 0.5, 0.7, 0.9)  # places in a new parameter's range tried before the fit
@@ -312,6 +313,16 @@ def _windows(problem: Problem, model: Model, phase, regimes) -> list:
     return found
 
 
+def _moved_far(subject, values: dict) -> bool:
+    """Whether a refit moved a (log-scaled) parameter by more than :data:`FAR_FACTOR`."""
+    for item in subject.free_nominal:
+        if item.log and item.name in values:
+            ratio = values[item.name] / subject.initial(item.name)
+            if max(ratio, 1.0 / ratio) > FAR_FACTOR:
+                return True
+    return False
+
+
 def _periodic(problem: Problem, model: Model) -> dict | None:
     """A periodic disturbance: one spectral line, at the same frequency on fitted and held-out data."""
     t = problem.recording.table["t_s"].to_numpy()
@@ -378,12 +389,19 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     baseline = problem.fit(nominal, {})
     phase, regimes = subject.labels(recording, baseline.prediction)
     mismatch = _windows(problem, baseline, phase, regimes)
+    # Candidates start from the refitted values; if the refit went far from the parameter
+    # set (it may be bending the nominal model to mimic the missing physics), they also
+    # start from the parameter set's own values.
+    starts = [baseline.values]
+    if _moved_far(subject, baseline.values):
+        starts.append({})
     fitted = []
     for mechanism in subject.library:
         if mechanism in nominal:
             continue
         say(f"trying {mechanism}")
-        fitted.append(problem.fit(nominal | {mechanism}, baseline.values, CANDIDATE_EVALUATIONS))
+        fits = [problem.fit(nominal | {mechanism}, start, CANDIDATE_EVALUATIONS) for start in starts]
+        fitted.append(min(fits, key=lambda model: model.rmse_fit))
     noise = _noise([baseline, *fitted])
     nominal_names = {item.name for item in _free_parameters(subject, nominal)}
     for _ in range(REFIT_ROUNDS):
