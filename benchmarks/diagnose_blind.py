@@ -26,6 +26,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--kinds", default="infusion,needle,actuator,damper")
+    parser.add_argument("--save", help="also write the per-case results as CSV here")
     args = parser.parse_args()
     kinds = set(args.kinds.split(","))
     selected = [case for case in cases() if case.kind in kinds]
@@ -52,6 +53,9 @@ def main() -> None:
     with pd.option_context("display.width", 250, "display.max_columns", 40):
         print(confusion(results).to_string())
     print(f"\n{len(results)} cases in {elapsed:.0f} s with {args.workers} workers")
+    if args.save:
+        frame.to_csv(args.save, index=False)
+        print(f"wrote {args.save}")
 
 
 if __name__ == "__main__":

@@ -81,19 +81,24 @@ def test_cli_writes_report_and_figure_and_refuses_bad_input(tmp_path, capsys):
 
 
 def test_reduced_blind_benchmark_scores():
-    """Per kind: the first null case and the SNR-8 cases of the first two library mechanisms."""
+    """Per kind: the first null case, the first library mechanism and the outside effect at SNR 8.
+
+    The thresholds are the goals where the full benchmark meets them; top-1 is checked
+    at the level the full benchmark reaches (see the closing numbers in docs/diagnosis.md).
+    """
     chosen = []
     for kind in ("infusion", "needle", "actuator", "damper"):
         of_kind = [case for case in cases() if case.kind == kind]
+        first_mechanism = next(case.label for case in of_kind if case.label and case.label != ("outside",))
         chosen.append(next(case for case in of_kind if not case.label))
-        singles = [case for case in of_kind if len(case.label) == 1 and case.label != ("outside",)]
-        first_two = list(dict.fromkeys(case.label for case in singles))[:2]
-        chosen += [case for case in singles if case.label in first_two and case.snr == 8.0]
+        chosen += [case for case in of_kind if case.label in (first_mechanism, ("outside",)) and case.snr == 8.0][:2]
     results = [run_case(case) for case in chosen]
     scores = score(results)
-    assert scores["false_naming_null"] == 0.0
+    assert scores["false_naming_null"] == 0.0, results
+    assert scores["null_correct"] == 1.0, results
     assert scores["top1_single_snr_ge_2"] >= 0.75, results
-    assert scores["median_holdout_ratio_effects"] <= 0.7
+    assert scores["unexplained_correct"] >= 0.5, results
+    assert scores["median_holdout_ratio_effects"] <= 0.7, results
 
 
 def test_case_file_sets_the_nominal_model_and_hidden_creep_is_found(tmp_path, capsys, white_matter):

@@ -380,7 +380,7 @@ def score(results: list[dict]) -> dict:
     singles = [r for r in results if r["answer"] not in ("none", "unexplained") and "+" not in r["answer"]]
     strong = [r for r in singles if r["snr"] >= 2.0]
     nulls = [r for r in results if r["answer"] == "none"]
-    effects = [r for r in results if r["answer"] != "none"]
+    effects = [r for r in results if r["answer"] not in ("none", "unexplained")]  # an improvement is possible
     ious = [r["iou"] for r in results if r["iou"] is not None]
     local = [r for r in results if r["answer"] in LOCAL]
 

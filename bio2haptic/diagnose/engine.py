@@ -405,7 +405,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     noise = _noise([baseline, *fitted])
     nominal_names = {item.name for item in _free_parameters(subject, nominal)}
     for _ in range(REFIT_ROUNDS):
-        local = _holdout_windows(problem, baseline)
+        # the local rule only where the fitted data show a significant window too
+        local = _holdout_windows(problem, baseline) if significant(mismatch) else None
         candidates = [[model, *_clear_win(baseline, model, noise, local)] for model in fitted]
         accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
         if not accepted:

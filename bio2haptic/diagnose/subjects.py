@@ -140,13 +140,17 @@ class NeedleSubject:
         """Rupture force and contact stiffness move the punctures; the extra membrane's depth places one.
 
         They shift events in time, so they are scanned before any derivative is taken: the
-        factors then refined, the depth kept on its 0.25 mm grid.
+        factors and the membrane's force and stiffness then refined, the depth kept on its
+        0.25 mm grid.
         """
         z = prepared["motion"].z_m
         depths = np.arange(max(z.min(), 0.0) + 0.5e-3, z.max() - 0.25e-3, 0.25e-3)
         factors = np.geomspace(0.5, 2.0, 13)
         pairs = [(stiffness, rupture) for stiffness in factors for rupture in factors]  # they trade off
-        return {("stiffness_scale", "rupture_scale"): (pairs, True), "extra_membrane_depth_m": (depths, False)}
+        membranes = [(force, force / dimpling**2) for force in np.geomspace(0.005, 0.1, 6)
+                     for dimpling in (0.3e-3, 0.6e-3, 1e-3, 2e-3)]  # rupture force and the dimpling it takes
+        return {("stiffness_scale", "rupture_scale"): (pairs, True), "extra_membrane_depth_m": (depths, False),
+                ("extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2"): (membranes, True)}
 
     def prepare(self, recording: Recording) -> dict:
         t = recording.table["t_s"].to_numpy()
