@@ -1,4 +1,4 @@
-"""The nominal refit recovers an infusion model's parameters from a noisy recording."""
+"""The nominal refit recovers a model's own parameters from a noisy recording."""
 
 import dataclasses
 
@@ -6,8 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bio2haptic.diagnose.fit import fit_infusion
+from bio2haptic.diagnose.engine import Problem
 from bio2haptic.diagnose.recording import check_recording
+from bio2haptic.diagnose.subjects import InfusionSubject, subject_for
 from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel
 from tissue_models.schedules import FlowSchedule
 from tissue_models.validation import ParameterError
@@ -19,24 +20,29 @@ def synthetic_recording(parameters, seed=0):
     t = np.arange(0.0, 1200.0, 2.0)
     schedule = FlowSchedule.constant(1e-10, 600.0, 600.0)
     pressure = InfusionModel(parameters).solve(schedule, t).tip_pressure_Pa
-    noisy = pressure + np.random.default_rng(seed).normal(0.0, NOISE_PA, t.size)
+    noisy = pressure + 40.0 + np.random.default_rng(seed).normal(0.0, NOISE_PA, t.size)  # with a sensor offset
     return check_recording(pd.DataFrame({"t_s": t, "Q_m3_s": schedule.flow_at(t), "p_Pa": noisy}))
 
 
-def test_refit_recovers_permeability_and_stiffness(white_matter):
-    truth = dataclasses.replace(white_matter, permeability_m2=2.2e-17, youngs_modulus_Pa=2600.0)
-    fit = fit_infusion(synthetic_recording(truth), white_matter, DEFAULT_MECHANISMS,
-                       ("permeability_m2", "youngs_modulus_Pa"))
-    assert fit.fitted["permeability_m2"] == pytest.approx(2.2e-17, rel=0.03)
-    assert fit.fitted["youngs_modulus_Pa"] == pytest.approx(2600.0, rel=0.03)
-    assert fit.rmse_Pa < 2.0 * NOISE_PA  # explained to within the noise
-    start_rmse = np.sqrt(np.mean((synthetic_recording(truth).table.p_Pa.to_numpy()
-                                  - InfusionModel(white_matter).solve(
-                                      FlowSchedule.constant(1e-10, 600.0, 600.0),
-                                      np.arange(0.0, 1200.0, 2.0)).tip_pressure_Pa) ** 2))
-    assert start_rmse > 10 * fit.rmse_Pa  # the nominal values were really off
+def test_refit_recovers_permeability_stiffness_and_the_reading(white_matter):
+    truth = dataclasses.replace(white_matter, permeability_m2=1.3e-17, youngs_modulus_Pa=2400.0)
+    recording = synthetic_recording(truth)
+    subject = InfusionSubject(white_matter)
+    fit = Problem(subject, recording, None).fit(DEFAULT_MECHANISMS, {})
+    assert fit.values["permeability_m2"] == pytest.approx(1.3e-17, rel=0.05)
+    assert fit.values["youngs_modulus_Pa"] == pytest.approx(2400.0, rel=0.05)
+    # the offset trades off against the level M sets (the pressure never returns to zero here),
+    # but together they give the true sensor reading, to within the noise (the fits use a
+    # coarser radial grid than the recording was made with)
+    true_reading = InfusionModel(truth).solve(FlowSchedule.constant(1e-10, 600.0, 600.0),
+                                              recording.table.t_s.to_numpy()).tip_pressure_Pa + 40.0
+    assert np.sqrt(np.mean((fit.prediction - true_reading) ** 2)) < 1.5 * NOISE_PA
+    assert fit.rmse_fit < 2.0 * NOISE_PA and fit.rmse_holdout < 2.0 * NOISE_PA  # noise plus the coarse grid
+    start = subject.predict({}, DEFAULT_MECHANISMS, subject.prepare(recording))
+    start_rmse = np.sqrt(np.mean((recording.table.p_Pa.to_numpy() - start - 40.0) ** 2))
+    assert start_rmse > 5 * fit.rmse_fit  # the nominal values were really off
 
 
-def test_only_known_parameters_can_be_fitted(white_matter):
-    with pytest.raises(ParameterError, match="cannot fit"):
-        fit_infusion(synthetic_recording(white_matter), white_matter, DEFAULT_MECHANISMS, ("color",))
+def test_unknown_kind_is_refused():
+    with pytest.raises(ParameterError, match="kind must be one of"):
+        subject_for("ultrasound")
