@@ -422,8 +422,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         baseline = again
         mismatch = _windows(problem, baseline, phase, regimes)
     improved = accepted[0][0] if accepted else None
-    # Pairs: when mismatch remains after the best single, or another mechanism wins on its own too.
-    if improved is not None and (len(accepted) > 1 or significant(_windows(problem, improved, phase, regimes))):
+    if improved is not None and significant(_windows(problem, improved, phase, regimes)):
         best_single = improved
         for other, evidence, _ in sorted(candidates, key=lambda c: -c[1])[1:4]:
             if evidence <= 0:
