@@ -65,13 +65,18 @@ def _say(message: str) -> None:
 
 
 # -- tissue ----------------------------------------------------------------------------------
-def _infusion(case: Case) -> tuple[np.ndarray, np.ndarray, float]:
+def case_infusion_parameters(case: Case) -> InfusionParameters:
+    """The case's infusion parameter set with its overrides applied."""
     loaded = load_parameter_set(case.infusion_parameters, InfusionParameters).values
     try:
-        parameters = dataclasses.replace(loaded, **case.overrides)
+        return dataclasses.replace(loaded, **case.overrides)
     except TypeError as error:
         names = [f.name for f in dataclasses.fields(InfusionParameters)]
         raise ParameterError(f"case {case.name!r}: unknown parameter override ({error}); known: {names}") from None
+
+
+def _infusion(case: Case) -> tuple[np.ndarray, np.ndarray, float]:
+    parameters = case_infusion_parameters(case)
     schedule = FlowSchedule.from_program(case.program)
     model = InfusionModel(parameters) if case.mechanisms is None else InfusionModel(parameters,
                                                                                       mechanisms=case.mechanisms)

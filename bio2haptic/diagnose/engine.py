@@ -132,6 +132,12 @@ class Problem:
             self.holdout = (holdout, subject.prepare(holdout), holdout.table[holdout.measured].to_numpy())
             self.holdout_mask = holdout.usable
 
+    @property
+    def holdout_t_s(self) -> np.ndarray:
+        """Times of the held-out samples (of the held-out recording, or of this one's held-out blocks)."""
+        recording = self.recording if self.holdout is None else self.holdout[0]
+        return recording.table["t_s"].to_numpy()[self.holdout_mask]
+
     def simulate(self, values, mechanisms, prepared=None):
         try:
             predicted = self.subject.predict(values, mechanisms, prepared or self.prepared)
@@ -267,15 +273,16 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
     return evidence, bool(evidence > EVIDENCE_NATS and better)
 
 
+def _window_length(samples: int) -> int:
+    """Moving-RMS window for locating mismatch: 0.5 % of the samples, 10 to 500."""
+    return int(np.clip(samples // 200, 10, 500))
+
+
 def _holdout_windows(problem: Problem, model: Model) -> np.ndarray:
     """Mask over the held-out samples: the significant mismatch windows of ``model``'s held-out residual."""
-    if problem.holdout is None:
-        t = problem.recording.table["t_s"].to_numpy()[problem.holdout_mask]
-    else:
-        t = problem.holdout[0].table["t_s"].to_numpy()[problem.holdout_mask]
-    window = int(np.clip(t.size // 200, 10, 500))
+    t = problem.holdout_t_s
     mask = np.zeros(t.size, dtype=bool)
-    for item in significant(mismatch_windows(t, model.holdout_residual, window=window)):
+    for item in significant(mismatch_windows(t, model.holdout_residual, window=_window_length(t.size))):
         mask |= (t >= item["t_start_s"]) & (t <= item["t_end_s"])
     return mask
 
@@ -298,9 +305,8 @@ def significant(windows) -> list:
 
 def _windows(problem: Problem, model: Model, phase, regimes) -> list:
     residual = np.where(problem.recording.usable, problem.measured - model.prediction, np.nan)
-    window = int(np.clip(problem.measured.size // 200, 10, 500))
-    found = mismatch_windows(problem.recording.table["t_s"].to_numpy(), residual, phase=phase, window=window)
     t = problem.recording.table["t_s"].to_numpy()
+    found = mismatch_windows(t, residual, phase=phase, window=_window_length(t.size))
     for item in found:
         inside = (t >= item["t_start_s"]) & (t <= item["t_end_s"])
         words = []
@@ -328,11 +334,7 @@ def _periodic(problem: Problem, model: Model) -> dict | None:
     t = problem.recording.table["t_s"].to_numpy()
     residual = np.where(problem.fit_mask, problem.measured - model.prediction, np.nan)
     frequency, p_fit, share = periodic_line(t, residual)
-    if problem.holdout is None:
-        held_t = t[problem.holdout_mask]
-    else:
-        held_t = problem.holdout[0].table["t_s"].to_numpy()[problem.holdout_mask]
-    held_frequency, p_held, _ = periodic_line(held_t, model.holdout_residual)
+    held_frequency, p_held, _ = periodic_line(problem.holdout_t_s, model.holdout_residual)
     if p_fit > LINE_P or p_held > LINE_P or abs(held_frequency - frequency) > 0.05 * frequency:
         return None
     return {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "phase": "whole recording",

@@ -5,7 +5,6 @@ The JSON schema is documented in ``docs/diagnosis.md``.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -13,11 +12,10 @@ import numpy as np
 
 from bio2haptic.cases import load_case
 from bio2haptic.io import refuse_overwrite, write_together
+from bio2haptic.pipeline import case_infusion_parameters
 from tissue_models.infusion import DEFAULT_MECHANISMS as INFUSION_NOMINAL
-from tissue_models.infusion import InfusionParameters
 from tissue_models.needle import DEFAULT_MECHANISMS as NEEDLE_NOMINAL
 from tissue_models.needle import load_needle_parameters
-from tissue_models.parameters import load_parameter_set
 from tissue_models.validation import ParameterError
 
 from .engine import Diagnosis, diagnose
@@ -29,12 +27,7 @@ def subject_from_case(name_or_path):
     """Subject and nominal mechanisms of an infusion or needle case (its parameters and overrides)."""
     case = load_case(name_or_path)
     if case.kind == "infusion":
-        loaded = load_parameter_set(case.infusion_parameters, InfusionParameters).values
-        try:
-            parameters = dataclasses.replace(loaded, **case.overrides)
-        except TypeError:
-            raise ParameterError(f"case {case.name!r}: unknown parameter override in {sorted(case.overrides)}") from None
-        return InfusionSubject(parameters), frozenset(case.mechanisms or INFUSION_NOMINAL)
+        return InfusionSubject(case_infusion_parameters(case)), frozenset(case.mechanisms or INFUSION_NOMINAL)
     if case.kind == "needle":
         parameters = load_needle_parameters(case.needle_parameters).values
         return NeedleSubject(parameters), frozenset(case.needle_mechanisms or NEEDLE_NOMINAL)
