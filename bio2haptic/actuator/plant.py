@@ -21,9 +21,11 @@ threshold by ΔI/2).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -105,7 +107,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
     h = drive.dt_s / drive.substeps
     step_phase = h * drive.pwm_frequency_Hz
     shear = ops.tanh(omega / p.speed_smoothing_rad_s)  # smooth sgn(ω), Bingham–Papanastasiou
-    sensor_decay = math.exp(-h * 2.0 * math.pi * p.sensor_bandwidth_Hz)
+    sensor_decay = ops.exp(-h * 2.0 * math.pi * p.sensor_bandwidth_Hz)
     torque = 0.0
     field = 0.0
     for _ in range(drive.substeps):
@@ -123,7 +125,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
         decay = ops.exp(-h * resistance / p.coil_inductance_H)
         current = current * decay + voltage / resistance * (1.0 - decay)
         if "field_lag" in mechanisms:
-            lag = math.exp(-h / p.eddy_time_s)
+            lag = ops.exp(-h / p.eddy_time_s)
             magnetizing = magnetizing * lag + current * (1.0 - lag)
         else:
             magnetizing = current
@@ -145,7 +147,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
         yield_stress = p.yield_stress_at_reference_Pa * (ops.fabs(field) / p.reference_field_T) ** p.yield_stress_exponent
         yield_torque = p.yield_torque_per_Pa_Nmm * yield_stress * shear
         if "fluid_lag" in mechanisms:
-            fluid_decay = math.exp(-h / p.fluid_response_time_s)
+            fluid_decay = ops.exp(-h / p.fluid_response_time_s)
             fluid = fluid * fluid_decay + yield_torque * (1.0 - fluid_decay)
         else:
             fluid = yield_torque
@@ -263,3 +265,40 @@ class ActuatorModel:
         else:
             raise ParameterError(f"engine must be 'casadi' or 'python', got {engine!r}")
         return OpenLoopRun(np.arange(duty.size) * self.dt_s, duty, np.array(omega), *outputs)
+
+
+class ParameterisedPlant:
+    """Open-loop runs of one mechanism set with some parameters as inputs: built and compiled once.
+
+    A fit simulates the same model hundreds of times with other values of a few
+    parameters; building a new step for each costs more than the run. Here the parameters
+    ``names`` ride along in the state (unchanged by the step), so one compiled step serves
+    every value. Values are checked as :class:`ActuatorParameters` before each run.
+    """
+
+    def __init__(self, parameters: ActuatorParameters, names, dt_s: float, mechanisms: frozenset):
+        self.parameters = parameters
+        self.names = tuple(names)
+        self.model = ActuatorModel(parameters, dt_s=dt_s, mechanisms=mechanisms)
+        if self.model.delay_samples:
+            raise ParameterError("a parameterised plant has no sensor delay line; shift its reading instead")
+        size = len(self.model.initial_state())
+        state = ca.SX.sym("state", size + len(self.names))
+        inputs = ca.SX.sym("inputs", len(INPUTS))
+        # every field and derived property (geometry), the fitted ones as symbols
+        values = {name: getattr(parameters, name) for name in dir(parameters) if not name.startswith("_")}
+        values.update(zip(self.names, ca.vertsplit(state[size:])))
+        new_state, outputs = plant_step(ca.vertsplit(state[:size]), ca.vertsplit(inputs), SimpleNamespace(**values),
+                                        self.model.drive, self.model.mechanisms, CasadiMath)
+        step = ca.Function("actuator_step_parameterised", [state, inputs],
+                           [ca.vertcat(*new_state, state[size:]), ca.vertcat(*outputs)])
+        self._rolled = RolledStep(step, compiled=True)
+
+    def sensor_Nmm(self, values: dict, alpha: np.ndarray, omega_rad_s: np.ndarray) -> np.ndarray:
+        """The noise-free sensor reading for duty ``alpha`` and speed ``omega`` with ``values`` set."""
+        checked = dataclasses.replace(self.parameters, **values)  # raises ParameterError on a bad value
+        start = [*ActuatorModel(checked, dt_s=self.model.dt_s, mechanisms=self.model.mechanisms).initial_state(),
+                 *(getattr(checked, name) for name in self.names)]
+        inputs = np.vstack([np.clip(alpha, 0.0, 1.0), omega_rad_s, np.zeros_like(alpha)])
+        outputs, _ = self._rolled.run(start, inputs)
+        return outputs[0]

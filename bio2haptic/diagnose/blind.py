@@ -58,7 +58,7 @@ EFFECT_FORMS = {
                  "rate_dependent_hysteresis": "library form, random rate time",
                  "field_lag": "other form: duty through two cascaded lags",
                  "thermal_drift": "other form: exponential torque fade",
-                 "sensor_delay": "other form: fractional delay by interpolation",
+                 "sensor_delay": "library form, random fractional delay",
                  "speed_dependent_viscous": "other form: viscous torque ∝ ω^0.8",
                  "magnetic_saturation": "library form, random saturation",
                  "outside": "cogging ripple ∝ sin(6θ) of the rotor angle"},
@@ -66,7 +66,7 @@ EFFECT_FORMS = {
                "field_lag": "other form: command through two cascaded lags",
                "magnetic_saturation": "other form: 1 − exp saturation",
                "speed_dependent_viscous": "other form: viscous force ∝ √speed",
-               "sensor_delay": "other form: fractional delay by interpolation",
+               "sensor_delay": "library form, random fractional delay",
                "outside": "gas-spring (accumulator) stiffness k·x"},
 }
 NOISE_FLOOR = {"infusion": 8.0, "needle": 0.002, "actuator": 0.8, "damper": 15.0}  # σ of the null cases

@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 from tissue_models.validation import ParameterError
 
 from .locate import mismatch_windows, noise_model, periodic_line
-from .recording import Recording
+from .recording import Recording, averaged
 
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
@@ -386,6 +386,10 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     if holdout is not None and holdout.kind != recording.kind:
         raise ParameterError(f"the held-out recording is a {holdout.kind} recording, not {recording.kind}")
     nominal = frozenset(subject.base if nominal_mechanisms is None else nominal_mechanisms)
+    limit = getattr(subject, "max_samples", None)
+    if limit is not None:
+        recording = averaged(recording, limit)
+        holdout = None if holdout is None else averaged(holdout, limit)
     problem = Problem(subject, recording, holdout)
     say(f"refitting the nominal model ({', '.join(sorted(nominal)) or 'base formulation'})")
     baseline = problem.fit(nominal, {})

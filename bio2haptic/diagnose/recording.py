@@ -55,6 +55,7 @@ class Recording:
     usable: np.ndarray  # per row of ``table``: False where a sensor was saturated
     excluded: list = field(default_factory=list)  # (t_start_s, t_end_s, reason)
     warnings: list = field(default_factory=list)
+    block_samples: int = 1  # > 1: each row is the mean of this many recorded samples (see averaged)
 
     @property
     def measured(self) -> str:
@@ -159,3 +160,26 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
 def read_recording(path: str | Path, kind: str | None = None) -> Recording:
     path = Path(path)
     return check_recording(_read_table(path), kind, path)
+
+
+def averaged(recording: Recording, max_samples: int) -> Recording:
+    """The recording as means over blocks of consecutive samples, at most ``max_samples`` rows.
+
+    A boxcar anti-aliasing filter before decimation: a recording sampled far faster than
+    the model's dynamics carries no more physics per sample, and averaging keeps its noise
+    averaged too. Each row's time is its block's mean time; a block with a saturated sample
+    is not usable.
+    """
+    rows = len(recording.table)
+    block = -(-rows // max_samples)
+    if block <= 1:
+        return recording
+    blocks = rows // block
+    table = recording.table.iloc[: blocks * block]
+    means = pd.DataFrame({name: table[name].to_numpy(dtype=float).reshape(blocks, block).mean(axis=1)
+                          for name in table.columns})
+    usable = recording.usable[: blocks * block].reshape(blocks, block).all(axis=1)
+    step_ms = 1e3 * (means["t_s"].iloc[1] - means["t_s"].iloc[0])
+    note = f"averaged over blocks of {block} samples ({step_ms:.3g} ms) for the diagnosis: {rows} -> {blocks} rows"
+    return Recording(recording.kind, means, recording.path, usable, recording.excluded,
+                     [*recording.warnings, note], block)

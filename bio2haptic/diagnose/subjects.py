@@ -21,9 +21,9 @@ import numpy as np
 from bio2haptic.actuator import damper
 from bio2haptic.actuator.parameters import ActuatorParameters, load_actuator_parameters
 from bio2haptic.actuator.plant import DEFAULT_MECHANISMS as KNOB_MECHANISMS
-from bio2haptic.actuator.plant import ActuatorModel
+from bio2haptic.actuator.plant import ParameterisedPlant
 from tissue_models.infusion import InfusionModel, InfusionParameters
-from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters
+from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters, stick_times
 from tissue_models.parameters import load_parameter_set
 from tissue_models.schedules import FlowSchedule
 from tissue_models.validation import ParameterError
@@ -110,6 +110,22 @@ SCALES = {  # nominal needle parameters: one factor on each force family of ever
 
 
 MEMBRANE_START_DIMPLING_M = 1e-3
+HOLD_TIME_STEP = 0.02  # while the needle is still, one simulated sample per 2 % of the time it has been still
+
+
+def simulation_samples(t_s: np.ndarray, z_m: np.ndarray, stick_speed_m_s: float) -> np.ndarray:
+    """Indices of the samples a needle simulation needs: every one while moving, few while still.
+
+    While the needle is still, the model's state follows closed forms of the time since it
+    stopped (Prony relaxation, Maxwell decay e^(−dt/τ)), so a long step is exact there and
+    the force in between is interpolated; samples around every start and stop are kept.
+    """
+    dt = np.diff(t_s, prepend=t_s[0] - (t_s[1] - t_s[0]))
+    moving = np.abs(np.diff(z_m, prepend=z_m[0])) / dt > stick_speed_m_s
+    still_s = stick_times(moving, dt)
+    stage = np.floor(np.log1p(still_s / dt.min()) / np.log1p(HOLD_TIME_STEP))
+    keep = moving | np.r_[moving[1:], True] | np.r_[True, stage[1:] != stage[:-1]]
+    return np.flatnonzero(keep)
 
 
 class NeedleSubject:
@@ -153,8 +169,10 @@ class NeedleSubject:
                 ("extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2"): (membranes, True)}
 
     def prepare(self, recording: Recording) -> dict:
-        t = recording.table["t_s"].to_numpy()
-        return {"motion": NeedleMotion(t - t[0], recording.table["z_m"].to_numpy())}
+        t = recording.table["t_s"].to_numpy() - recording.table["t_s"].iloc[0]
+        z = recording.table["z_m"].to_numpy()
+        kept = simulation_samples(t, z, self.parameters.stick_speed_m_s)
+        return {"motion": NeedleMotion(t, z), "t": t, "simulated": NeedleMotion(t[kept], z[kept])}
 
     def tissue(self, values: dict) -> NeedleParameters:
         scales = {name: values[name] for name in SCALES if name in values}
@@ -166,7 +184,8 @@ class NeedleSubject:
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
         model = NeedleModel(self.tissue(values), mechanisms=frozenset(mechanisms))
-        return model.simulate(prepared["motion"]).measured_force_N
+        simulated = prepared["simulated"]
+        return np.interp(prepared["t"], simulated.t_s, model.simulate(simulated).measured_force_N)
 
     def labels(self, recording: Recording, predicted: np.ndarray) -> tuple[np.ndarray, dict]:
         model = NeedleModel(self.parameters, mechanisms=self.base)
@@ -181,9 +200,6 @@ class NeedleSubject:
 
 
 # -- rotary actuator ----------------------------------------------------------------------
-MAX_ACTUATOR_SAMPLES = 30_000  # longer recordings are resampled for the fits (10 min at 20 ms)
-
-
 class ActuatorSubject:
     kind = "actuator"
     library = ("hysteresis", "rate_dependent_hysteresis", "field_lag", "thermal_drift", "sensor_delay",
@@ -203,34 +219,52 @@ class ActuatorSubject:
         "magnetic_saturation": (Free("saturation_ampere_turns", 100.0, 2000.0),),
     }
 
+    max_samples = 60_000  # a longer recording is averaged in blocks first (10 min at 10 ms)
+
     def __init__(self, parameters: ActuatorParameters | None = None):
         self.parameters = parameters or load_actuator_parameters().values
+        self._plants = {}  # compiled simulations by (mechanisms, period)
+        fitted = [item.name for items in (self.free_nominal, *self.free_mechanism.values()) for item in items]
+        self._fitted_names = tuple(dict.fromkeys(name for name in fitted if name != "sensor_delay_s"))
 
     def initial(self, name):
         return getattr(self.parameters, name)
 
     def scans(self, prepared) -> dict:
-        """The sensor delay in whole control periods: scanned, not differentiated."""
-        return {"sensor_delay_s": (prepared["dt"] * np.arange(0, int(0.05 / prepared["dt"]) + 1), False)}
+        """The sensor delay is scanned first (a delay has many local optima), then refined."""
+        return {"sensor_delay_s": (np.array([0.0, 1e-3, 2e-3, 4e-3, 7e-3, 1e-2, 1.5e-2, 2.5e-2, 4e-2]), True)}
 
     def prepare(self, recording: Recording) -> dict:
         table = recording.table
         t = table["t_s"].to_numpy()
-        dt = max(float(np.median(np.diff(t))), (t[-1] - t[0]) / MAX_ACTUATOR_SAMPLES)
-        grid = t[0] + dt * np.arange(int((t[-1] - t[0]) / dt) + 1)
+        dt = float(np.median(np.diff(t)))
         if "alpha" in table:
             duty = table["alpha"].to_numpy()
         else:  # a current-commanded recording: the steady duty that drives that current through the cold coil
             p = self.parameters
             duty = np.clip(table["i_A"].to_numpy() * p.coil_resistance_20C_ohm / p.supply_voltage_V, 0.0, 1.0)
         omega = table["omega_rad_s"].to_numpy() if "omega_rad_s" in table else np.ones_like(t)
-        return {"t": t, "grid": grid, "dt": dt, "alpha": np.interp(grid, t, duty), "omega": np.interp(grid, t, omega)}
+        grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
+        inputs = [np.interp(grid, t, duty), np.interp(grid, t, omega)]
+        if recording.block_samples > 1:
+            # A model step applies its input over the period ending at its sample; a block
+            # mean is centred on its sample, so a step's input is the mean of two blocks.
+            inputs = [np.r_[value[0], 0.5 * (value[1:] + value[:-1])] for value in inputs]
+        return {"t": t, "grid": grid, "dt": dt, "alpha": inputs[0], "omega": inputs[1]}
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
-        model = ActuatorModel(dataclasses.replace(self.parameters, **values), dt_s=prepared["dt"],
-                              mechanisms=frozenset(mechanisms))
-        run = model.simulate(prepared["alpha"], prepared["omega"], seed=None)
-        return np.interp(prepared["t"], prepared["grid"], run.T_Nmm)
+        """The torque reading at the recording's times; a sensor delay is a shift of the reading by τ_d.
+
+        The shift equals the model's delay line for whole control periods and also resolves
+        fractions of the simulation's period (recordings are often sampled faster than it).
+        """
+        delay_s = values.get("sensor_delay_s", self.parameters.sensor_delay_s) if "sensor_delay" in mechanisms else 0.0
+        key = (frozenset(mechanisms) - {"sensor_delay"}, prepared["dt"])
+        if key not in self._plants:
+            self._plants[key] = ParameterisedPlant(self.parameters, self._fitted_names, prepared["dt"], key[0])
+        values = {name: value for name, value in values.items() if name != "sensor_delay_s"}
+        reading = self._plants[key].sensor_Nmm(values, prepared["alpha"], prepared["omega"])
+        return np.interp(prepared["t"] - delay_s, prepared["grid"], reading)
 
     def labels(self, recording: Recording, predicted: np.ndarray) -> tuple[np.ndarray, dict]:
         table = recording.table
