@@ -35,6 +35,19 @@ def test_a_hidden_bump_is_located():
     assert windows[0]["share_of_error"] > 0.3  # 10 % of the time carries far more than 10 % of the error
 
 
+def test_a_weak_bump_is_located_over_its_extent_not_just_its_peak():
+    # a triangle peaking at 2.4 sigma: only its top reaches the detection level, the window
+    # then extends to where the moving RMS falls back into the noise
+    t = np.arange(0.0, 2000.0, 1.0)
+    bump = 12.0 * np.clip(1.0 - np.abs(t - 1000.0) / 150.0, 0.0, None)
+    support = (t[bump > 1.2][0], t[bump > 1.2][-1])  # above 10 % of its peak, as the blind benchmark scores
+    overlaps = []
+    for seed in range(10):
+        windows = mismatch_windows(t, ar1_noise(t.size, 0.5, 5.0, seed) + bump)
+        overlaps.append(iou((windows[0]["t_start_s"], windows[0]["t_end_s"]), support) if windows else 0.0)
+    assert np.median(overlaps) >= 0.5
+
+
 def test_noise_alone_gives_no_windows_white_or_coloured():
     t = np.arange(0.0, 2000.0, 1.0)
     false_alarms = sum(bool(mismatch_windows(t, ar1_noise(t.size, rho, 5.0, seed)))

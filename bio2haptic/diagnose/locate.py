@@ -5,7 +5,9 @@ autocorrelation at lag 1 (ρ) is taken into account: the moving RMS over a windo
 ``w`` samples of AR(1) noise has a spread set by the *effective* number of independent
 samples, w·(1 − ρ)/(1 + ρ), so the threshold does not fire on slow but ordinary noise.
 The threshold is the χ² quantile that noise alone exceeds with probability 1 % anywhere in
-the recording (Bonferroni over its independent windows).
+the recording (Bonferroni over its independent windows). A window that reaches it extends
+to where the moving RMS falls below the level noise exceeds in one window in ten (a
+two-level, hysteresis threshold: the strict level decides whether, the loose one where).
 Windows closer than one window length are merged; each reports its share of the total
 squared error and the phase most of its samples are in.
 """
@@ -16,6 +18,7 @@ import numpy as np
 from scipy.stats import chi2
 
 FALSE_ALARM = 0.01  # chance that noise alone raises one window anywhere in the recording
+EXTENT_LEVEL = 0.1  # a found window extends while its moving RMS stays above this one-window noise level
 
 
 def noise_model(residual: np.ndarray) -> tuple[float, float]:
@@ -45,9 +48,12 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
     # set for the whole recording (Bonferroni over its independent windows)
     independent = max(r.size * (1.0 - rho) / (1.0 + rho) / effective, 1.0)
     limit = sigma**2 * chi2.ppf(1.0 - FALSE_ALARM / independent, effective) / effective
-    above = mean_square > limit
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], above.astype(int), [0]])))
-    runs = [[start, end] for start, end in zip(edges[::2], edges[1::2])]
+    # a window found at that level extends while it stays above what noise exceeds in one
+    # window in ten: the strict level decides whether, the loose one how far
+    extent = sigma**2 * chi2.ppf(1.0 - EXTENT_LEVEL, effective) / effective
+    loose = mean_square > extent
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], loose.astype(int), [0]])))
+    runs = [[start, end] for start, end in zip(edges[::2], edges[1::2]) if np.any(mean_square[start:end] > limit)]
     merged = []
     for run in runs:
         if merged and run[0] - merged[-1][1] < window:
