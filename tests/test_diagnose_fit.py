@@ -46,3 +46,20 @@ def test_refit_recovers_permeability_stiffness_and_the_reading(white_matter):
 def test_unknown_kind_is_refused():
     with pytest.raises(ParameterError, match="kind must be one of"):
         subject_for("ultrasound")
+
+
+def _held_out(residual):
+    from bio2haptic.diagnose.engine import Model
+    return Model(frozenset(), {}, 0.0, residual, 0.0, float(np.sqrt(np.mean(residual**2))), residual, 0)
+
+
+def test_a_second_mechanism_must_be_of_comparable_weight():
+    from bio2haptic.diagnose.engine import _clear_win, _second_wins
+    noise = np.random.default_rng(3).normal(0.0, 1.0, 4000)
+    t = np.linspace(0.0, 1.0, noise.size)
+    first = 6.0 * np.sin(2 * np.pi * 3 * t)  # removes 18 per sample of squared error
+    for amplitude, accepted in ((4.0, True), (1.5, False)):  # 8 (44 % of 18) and 1.1 (6 %) per sample
+        second = amplitude * np.cos(2 * np.pi * 5 * t)
+        baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
+        assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
+        assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted

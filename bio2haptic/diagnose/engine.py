@@ -18,8 +18,10 @@
    noise model for every candidate. A mechanism is accepted if its evidence exceeds
    :data:`EVIDENCE_NATS` *and* it cuts the held-out RMSE by at least
    :data:`MIN_IMPROVEMENT` (or, for a local effect, the squared error inside the held-out
-   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When mismatch remains after the best single mechanism, pairs
-   with it are tried against the same rule, relative to the single.
+   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When mismatch remains after the
+   best single mechanism, every other mechanism is added to it (forward selection); the
+   pair must win over the single by the same rule, and its second mechanism must remove at
+   least :data:`MIN_SECOND_SHARE` of the held-out squared error the first one removed.
 5. **Verdict**: the accepted mechanism(s); ``none`` when the refitted nominal model
    leaves no significant mismatch; ``unexplained`` when significant mismatch remains
    that no mechanism of the library removes: windows above the noise with a held-out
@@ -46,6 +48,7 @@ from .recording import Recording, averaged
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
 MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out mismatch windows
+MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 HOLDOUT_BLOCKS = 8
@@ -273,6 +276,19 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
     return evidence, bool(evidence > EVIDENCE_NATS and better)
 
 
+def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
+    """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
+
+    It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
+    first mechanism removed. A smaller gain is more likely the second mechanism bending
+    to the first one's form (a library law that differs from the true one) than physics.
+    """
+    _, win = _clear_win(single, pair, noise)
+    first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
+    second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
+    return bool(win and second >= MIN_SECOND_SHARE * first)
+
+
 def _window_length(samples: int) -> int:
     """Moving-RMS window for locating mismatch: 0.5 % of the samples, 10 to 500."""
     return int(np.clip(samples // 200, 10, 500))
@@ -428,16 +444,16 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         baseline = again
         mismatch = _windows(problem, baseline, phase, regimes)
     improved = accepted[0][0] if accepted else None
-    if improved is not None and significant(_windows(problem, improved, phase, regimes)):
+    if improved is not None and (significant(_windows(problem, improved, phase, regimes)) or above_noise(improved)):
+        # forward selection: every other mechanism added to the best single, even one that
+        # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
-        for other, evidence, _ in sorted(candidates, key=lambda c: -c[1])[1:4]:
-            if evidence <= 0:
-                continue
+        for other, _, _ in sorted(candidates, key=lambda c: -c[1])[1:]:
             (extra,) = other.mechanisms - nominal
             say(f"trying {sorted(best_single.mechanisms - nominal)[0]} with {extra}")
             pair = problem.fit(best_single.mechanisms | {extra}, {**other.values, **best_single.values},
                                CANDIDATE_EVALUATIONS)
-            _, win = _clear_win(best_single, pair, noise)
+            win = _second_wins(baseline, best_single, pair, noise)
             candidates.append([pair, evidence_nats(baseline, pair, noise), win])
             if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
