@@ -453,6 +453,9 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
             say(f"trying {sorted(best_single.mechanisms - nominal)[0]} with {extra}")
             pair = problem.fit(best_single.mechanisms | {extra}, {**other.values, **best_single.values},
                                CANDIDATE_EVALUATIONS)
+            if pair.rmse_fit > best_single.rmse_fit:  # it nests the single: that start led elsewhere
+                again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS)
+                pair = min(pair, again, key=lambda model: model.rmse_fit)
             win = _second_wins(baseline, best_single, pair, noise)
             candidates.append([pair, evidence_nats(baseline, pair, noise), win])
             if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
@@ -486,8 +489,11 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         where = "; ".join(f"{w['t_start_s']:.4g}-{w['t_end_s']:.4g} s ({w['phase']}, {w['regime']}, "
                           f"{100 * w['share_of_error']:.0f} % of the error)" for w in shown)
         parts.append(f"The recording departs from it at {where}.")
-    else:
+    elif d.improved is None:
         parts.append("Its residual stays within the recording's noise.")
+    else:  # the misfit sets the residual's own noise estimate, so no window stands out of it
+        parts.append("No window of its residual stands out from the rest: the misfit is spread over the whole "
+                     "recording.")
     if d.improved is not None:
         added = sorted(d.improved.mechanisms - nominal)
         fitted = ", ".join(f"{name} = {value:.4g}" for name, value in d.improved.values.items()
