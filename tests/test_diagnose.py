@@ -97,7 +97,7 @@ def test_reduced_blind_benchmark_scores():
     assert scores["false_naming_null"] == 0.0, results
     assert scores["null_correct"] == 1.0, results
     assert scores["top1_single_snr_ge_2"] >= 0.75, results
-    assert scores["unexplained_correct"] >= 0.5, results
+    assert scores["unexplained_correct"] == 1.0, results
     assert scores["median_holdout_ratio_effects"] <= 0.7, results
 
 

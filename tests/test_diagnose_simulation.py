@@ -42,6 +42,8 @@ def test_parameterised_plant_reproduces_the_model_for_any_values():
         np.testing.assert_allclose(plant.sensor_Nmm(values, alpha, np.ones_like(t)), expected, rtol=1e-9, atol=1e-9)
     with pytest.raises(ParameterError, match="hysteresis share"):
         plant.sensor_Nmm({"hysteresis_share": 1.5}, alpha, np.ones_like(t))
+    with pytest.raises(ParameterError, match="compiled into this plant"):
+        plant.sensor_Nmm({"coil_inductance_H": 0.1}, alpha, np.ones_like(t))
 
 
 def test_a_fractional_sensor_delay_shifts_the_reading():

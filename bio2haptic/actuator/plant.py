@@ -296,6 +296,9 @@ class ParameterisedPlant:
 
     def sensor_Nmm(self, values: dict, alpha: np.ndarray, omega_rad_s: np.ndarray) -> np.ndarray:
         """The noise-free sensor reading for duty ``alpha`` and speed ``omega`` with ``values`` set."""
+        fixed = sorted(set(values) - set(self.names))
+        if fixed:
+            raise ParameterError(f"{', '.join(fixed)} are compiled into this plant; only {list(self.names)} can vary")
         checked = dataclasses.replace(self.parameters, **values)  # raises ParameterError on a bad value
         start = [*ActuatorModel(checked, dt_s=self.model.dt_s, mechanisms=self.model.mechanisms).initial_state(),
                  *(getattr(checked, name) for name in self.names)]

@@ -28,7 +28,8 @@
    RMSE more than :data:`MIN_IMPROVEMENT` above the residual's robust noise level, or a
    periodic disturbance (a spectral line at the same frequency in the fitted and the
    held-out residual, :func:`.locate.periodic_line`), or a residual that a black-box
-   regression on the recorded inputs predicts on held-out data (:func:`input_locked`).
+   regression on the recorded inputs (and, for the knob, harmonics of the rotor angle)
+   predicts on held-out data (:func:`input_locked`).
 """
 
 from __future__ import annotations
@@ -357,8 +358,11 @@ def _periodic(problem: Problem, model: Model) -> dict | None:
             "regime": f"periodic at {frequency:.3g} Hz", "share_of_error": share}
 
 
-def _features(recording: Recording) -> np.ndarray:
-    """Regressors from the recorded inputs: each input, its rate, its magnitude, and a constant."""
+def _features(subject, recording: Recording) -> np.ndarray:
+    """Regressors from the recorded inputs: each input, its rate, its magnitude, and a constant.
+
+    A subject may add its own (:meth:`regressors`), e.g. harmonics of a rotor's angle.
+    """
     table = recording.table
     t = table["t_s"].to_numpy()
     columns = [np.ones(t.size)]
@@ -369,27 +373,30 @@ def _features(recording: Recording) -> np.ndarray:
         scale = np.std(value) or 1.0
         rate = np.gradient(value, t)
         columns += [value / scale, np.abs(value) / scale, rate / (np.std(rate) or 1.0)]
+    if hasattr(subject, "regressors"):
+        columns += subject.regressors(recording)
     return np.column_stack(columns)
 
 
-def input_locked(problem: Problem, model: Model, noise) -> bool:
+def input_locked(problem: Problem, model: Model, models) -> bool:
     """Whether the residual is predictable from the recorded inputs on held-out data.
 
     A linear regression of the fitted residual on the inputs (:func:`_features`) is a
     black box, never a diagnosis; but if it wins clearly on held-out data (the same rule
-    as a mechanism), the model misses something systematic.
+    as a mechanism, with the noise model of the best held-out residual of ``models`` and
+    the regression's), the model misses something systematic.
     """
-    features = _features(problem.recording)
+    features = _features(problem.subject, problem.recording)
     residual = problem.measured - model.prediction
     coefficients, *_ = np.linalg.lstsq(features[problem.fit_mask], residual[problem.fit_mask], rcond=None)
     if problem.holdout is None:
         predicted = (features @ coefficients)[problem.holdout_mask]
     else:
-        predicted = (_features(problem.holdout[0]) @ coefficients)[problem.holdout_mask]
+        predicted = (_features(problem.subject, problem.holdout[0]) @ coefficients)[problem.holdout_mask]
         predicted = predicted - predicted.mean()
     corrected = dataclasses.replace(model, holdout_residual=model.holdout_residual - predicted,
                                     rmse_holdout=float(np.sqrt(np.mean((model.holdout_residual - predicted) ** 2))))
-    return _clear_win(model, corrected, noise)[1]
+    return _clear_win(model, corrected, _noise([*models, corrected]))[1]
 
 
 def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout: Recording | None = None,
@@ -467,8 +474,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         mismatch.append(line)
     if improved is not None:
         verdict = "+".join(sorted(improved.mechanisms - nominal))
-    elif line is not None or (significant(mismatch) and above_noise(baseline)) or input_locked(problem, baseline,
-                                                                                                 noise):
+    elif (line is not None or (significant(mismatch) and above_noise(baseline))
+          or input_locked(problem, baseline, [baseline, *fitted])):
         verdict = "unexplained"
     else:
         verdict = "none"

@@ -200,6 +200,9 @@ class NeedleSubject:
 
 
 # -- rotary actuator ----------------------------------------------------------------------
+ANGLE_HARMONICS = 12  # of the rotor angle, for the black-box test (cogging has one per pole pair)
+
+
 class ActuatorSubject:
     kind = "actuator"
     library = ("hysteresis", "rate_dependent_hysteresis", "field_lag", "thermal_drift", "sensor_delay",
@@ -265,6 +268,19 @@ class ActuatorSubject:
         values = {name: value for name, value in values.items() if name != "sensor_delay_s"}
         reading = self._plants[key].sensor_Nmm(values, prepared["alpha"], prepared["omega"])
         return np.interp(prepared["t"] - delay_s, prepared["grid"], reading)
+
+    def regressors(self, recording: Recording) -> list:
+        """Harmonics 1-12 of the rotor angle θ = ∫ω dt, for the black-box test of the verdict.
+
+        A disturbance locked to the angle (cogging of the poles, runout of the disks) is
+        neither a spectral line nor a function of the inputs when the speed varies.
+        """
+        table = recording.table
+        if "omega_rad_s" not in table:
+            return []
+        t, omega = table["t_s"].to_numpy(), table["omega_rad_s"].to_numpy()
+        angle = np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))])
+        return [wave(k * angle) for k in range(1, ANGLE_HARMONICS + 1) for wave in (np.sin, np.cos)]
 
     def labels(self, recording: Recording, predicted: np.ndarray) -> tuple[np.ndarray, dict]:
         table = recording.table
