@@ -22,16 +22,21 @@ def test_kind_is_inferred_from_the_columns():
         infer_kind(["time", "pressure"])
 
 
-def test_csv_tdms_round_trip(tmp_path):
+def test_csv_tdms_parquet_round_trip(tmp_path):
     from nptdms import ChannelObject, TdmsWriter
 
     table = infusion_table()
     table.to_csv(tmp_path / "r.csv", index=False)
+    table.to_parquet(tmp_path / "r.parquet")
     with TdmsWriter(tmp_path / "r.tdms") as writer:
         writer.write_segment([ChannelObject("rec", name, table[name].to_numpy()) for name in table.columns])
-    for name in ("r.csv", "r.tdms"):
+    for name in ("r.csv", "r.tdms", "r.parquet"):
         recording = read_recording(tmp_path / name)
         assert recording.kind == "infusion" and len(recording.table) == 200 and recording.usable.all()
+        np.testing.assert_allclose(recording.table["p_Pa"].to_numpy(), table["p_Pa"].to_numpy())
+    (tmp_path / "bad.parquet").write_text("not parquet")
+    with pytest.raises(ParameterError, match="not a readable parquet file"):
+        read_recording(tmp_path / "bad.parquet")
 
 
 def test_missing_columns_and_time_order_are_errors():
@@ -64,6 +69,9 @@ def test_a_saturated_sensor_is_excluded_not_modelled():
     rest = pd.DataFrame({"t_s": np.arange(100.0), "z_m": np.linspace(-1e-3, 5e-3, 100),
                          "F_N": np.concatenate([np.zeros(30), np.linspace(0.0, 0.05, 70)])})
     assert check_recording(rest).usable.all()  # a force of zero before contact is rest, not clipping
+    flat = infusion_table().assign(p_Pa=1000.0)  # pinned all along: nothing left to diagnose
+    with pytest.raises(ParameterError, match="only 0 of 200 rows are usable"):
+        check_recording(flat)
 
 
 def test_unit_slips_are_warned():

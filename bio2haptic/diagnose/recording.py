@@ -1,7 +1,7 @@
 """Recordings to diagnose: read, check and clean, before any model sees them.
 
 Formats: CSV, TDMS (LabVIEW, via npTDMS; the first group's channels are the columns) and
-Parquet (when pandas has a Parquet engine). Columns carry their unit as a suffix:
+Parquet (via pyarrow). Columns carry their unit as a suffix:
 
 | kind | required | alternatives / optional |
 |---|---|---|
@@ -36,6 +36,7 @@ KINDS = {
 MEASURED = {"infusion": "p_Pa", "needle": "F_N", "actuator": "T_Nmm", "damper": "F_N"}
 SATURATION_RUN = 10  # samples pinned at the extreme before a stretch counts as saturated
 MAX_MISSING_SHARE = 0.2
+MIN_USABLE_ROWS = 10
 
 # magnitudes beyond which a column is almost certainly in another unit
 UNIT_HINTS = {
@@ -75,10 +76,7 @@ def _read_table(path: Path) -> pd.DataFrame:
                 raise ParameterError(f"{path}: the TDMS file has no groups")
             return pd.DataFrame({channel.name: channel[:] for channel in groups[0].channels()})
         if suffix in (".parquet", ".pq"):
-            try:
-                return pd.read_parquet(path)
-            except ImportError:
-                raise ParameterError(f"{path}: reading Parquet needs pyarrow (pip install pyarrow)") from None
+            return pd.read_parquet(path)
     except FileNotFoundError:
         raise ParameterError(f"recording not found: {path}") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as error:
@@ -130,8 +128,8 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
         warnings.append(f"rows {start}-{end - 1} have missing values: dropped")
     data = data[finite].reset_index(drop=True)
     t = data["t_s"].to_numpy()
-    if t.size < 10:
-        raise ParameterError(f"{where}: fewer than 10 usable rows")
+    if t.size < MIN_USABLE_ROWS:
+        raise ParameterError(f"{where}: fewer than {MIN_USABLE_ROWS} usable rows")
     steps = np.diff(t)
     if np.any(steps <= 0):
         index = int(np.argmax(steps <= 0)) + 1
@@ -154,6 +152,10 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
                                  f"{MEASURED[kind]} pinned at {extreme:g} for {end - start} samples: saturated sensor"))
                 warnings.append(f"{MEASURED[kind]} saturated at {extreme:g} between {t[start]:g} and "
                                 f"{t[end - 1]:g} s: excluded")
+    if usable.sum() < MIN_USABLE_ROWS:
+        raise ParameterError(f"{where}: only {int(usable.sum())} of {t.size} rows are usable: {MEASURED[kind]} "
+                             f"is constant or pinned at its extreme (a saturated sensor) for the rest; at least "
+                             f"{MIN_USABLE_ROWS} usable rows are needed")
     return Recording(kind, data, path, usable, excluded, warnings)
 
 
