@@ -78,6 +78,12 @@ def test_cli_writes_report_and_figure_and_refuses_bad_input(tmp_path, capsys):
     assert "needs column(s) ['z_m']" in capsys.readouterr().err
     assert main(["diagnose", str(tmp_path / "missing.csv"), "--kind", "damper"]) == 2
     assert main(["diagnose", str(recording), "--case", "full_procedure"]) == 2  # not a diagnosable case
+    still = tmp_path / "still.csv"
+    force = 0.01 + np.random.default_rng(0).normal(0.0, 1e-3, 500)
+    pd.DataFrame({"t_s": np.arange(0.0, 5.0, 0.01), "z_m": 0.004, "F_N": force}).to_csv(still, index=False)
+    capsys.readouterr()
+    assert main(["diagnose", str(still), "--kind", "needle"]) == 2  # a needle that never moves
+    assert "a needle diagnosis needs a motion of at least 1 mm" in capsys.readouterr().err
 
 
 def test_reduced_blind_benchmark_scores():

@@ -214,7 +214,7 @@ class Problem:
         # A fit that starts from fitted values scans only its new parameters.
         for key, (options, _) in scans.items():
             group = key if isinstance(key, tuple) else (key,)
-            if set(group) & set(start):
+            if set(group) & set(start) or len(options) == 0:
                 continue
             trials = [dict(zip(group, np.atleast_1d(option).astype(float))) for option in options]
             costs = [cost(dict(values, **trial)) for trial in trials]

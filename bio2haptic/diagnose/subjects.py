@@ -110,6 +110,7 @@ SCALES = {  # nominal needle parameters: one factor on each force family of ever
 
 
 MEMBRANE_START_DIMPLING_M = 1e-3
+MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
 HOLD_TIME_STEP = 0.02  # while the needle is still, one simulated sample per 2 % of the time it has been still
 
 
@@ -171,6 +172,9 @@ class NeedleSubject:
     def prepare(self, recording: Recording) -> dict:
         t = recording.table["t_s"].to_numpy() - recording.table["t_s"].iloc[0]
         z = recording.table["z_m"].to_numpy()
+        if np.ptp(z) < MIN_TRAVEL_M:
+            raise ParameterError(f"z_m [m] spans only {1e3 * np.ptp(z):.3g} mm: a needle diagnosis needs a motion "
+                                 f"of at least {1e3 * MIN_TRAVEL_M:g} mm")
         kept = simulation_samples(t, z, self.parameters.stick_speed_m_s)
         return {"motion": NeedleMotion(t, z), "t": t, "simulated": NeedleMotion(t[kept], z[kept])}
 
