@@ -16,7 +16,8 @@ from tissue_models.validation import ParameterError
 def test_a_still_needle_is_simulated_on_few_samples_with_the_full_answer():
     subject = NeedleSubject()
     motion = NeedleMotion.standard(depth_m=18e-3, speed_m_s=1.5e-3, hold_s=200.0, dt_s=1e-2)
-    table = pd.DataFrame({"t_s": motion.t_s, "z_m": motion.z_m, "F_N": np.zeros(motion.t_s.size)})
+    readings = np.random.default_rng(0).normal(0.0, 1e-3, motion.t_s.size)  # only the inputs matter here
+    table = pd.DataFrame({"t_s": motion.t_s, "z_m": motion.z_m, "F_N": readings})
     prepared = subject.prepare(check_recording(table, "needle"))
     kept = simulation_samples(motion.t_s, motion.z_m, subject.parameters.stick_speed_m_s)
     assert kept.size < 0.3 * motion.t_s.size  # the hold is most of the recording
@@ -50,7 +51,8 @@ def test_a_fractional_sensor_delay_shifts_the_reading():
     subject = ActuatorSubject()
     t = np.arange(0.0, 3.0, 5e-3)
     alpha = np.clip(0.5 + 0.4 * np.sin(2 * np.pi * 1.1 * t), 0.0, 1.0)
-    prepared = subject.prepare(check_recording(pd.DataFrame({"t_s": t, "alpha": alpha, "T_Nmm": 0.0 * t}),
+    readings = np.random.default_rng(0).normal(50.0, 1.0, t.size)  # only the inputs matter here
+    prepared = subject.prepare(check_recording(pd.DataFrame({"t_s": t, "alpha": alpha, "T_Nmm": readings}),
                                                "actuator"))
     plain = subject.predict({}, subject.base, prepared)
     delayed = subject.predict({"sensor_delay_s": 7.5e-3}, subject.base | {"sensor_delay"}, prepared)
