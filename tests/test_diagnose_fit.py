@@ -63,3 +63,13 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
         assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
+
+
+def test_a_nominal_parameter_left_at_its_bound_is_warned():
+    from bio2haptic.diagnose.engine import _at_bounds
+    subject = subject_for("needle")
+    values = {item.name: 1.0 for item in subject.free_nominal}
+    assert _at_bounds(subject, dataclasses.replace(_held_out(np.zeros(3)), values=values)) == []
+    values["friction_scale"] = 5.0  # the top of its range
+    (warning,) = _at_bounds(subject, dataclasses.replace(_held_out(np.zeros(3)), values=values))
+    assert "friction_scale at the upper end of its range" in warning

@@ -61,6 +61,7 @@ FAILED = 1e9  # residual value where the model refuses the parameters
 EXPLORE_UNITS = (0.1, 0.3, 0.5, 0.7, 0.9)  # places in a new parameter's range tried before the fit
 FINITE_STEP = 1e-2  # of a parameter's (log) range: a step that spans the roughness of event-driven costs
 RESTARTS = 4  # least-squares runs, each from the last one's best point
+BOUND_UNITS = 0.01  # a refitted parameter this close to an end of its (log) range is at its bound
 
 
 @dataclass
@@ -346,6 +347,22 @@ def _moved_far(subject, values: dict) -> bool:
     return False
 
 
+def _at_bounds(subject, model: Model) -> list:
+    """Warnings for nominal parameters the refit left at an end of their range.
+
+    There the parameter set itself may not suit the recording (another tissue, another
+    device), and a mechanism may be named only because it stands in for a value out of range.
+    """
+    found = []
+    for item in subject.free_nominal:
+        place = _to_unit(item, model.values[item.name])
+        if place <= BOUND_UNITS or place >= 1.0 - BOUND_UNITS:
+            end = "lower" if place <= BOUND_UNITS else "upper"
+            found.append(f"the refit left {item.name} at the {end} end of its range ({model.values[item.name]:.4g}): "
+                         "the parameter set may not suit this recording, and a mechanism may stand in for it")
+    return found
+
+
 def _periodic(problem: Problem, model: Model) -> dict | None:
     """A periodic disturbance: one spectral line, at the same frequency on fitted and held-out data."""
     t = problem.recording.table["t_s"].to_numpy()
@@ -481,7 +498,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         verdict = "none"
     diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
-                          time.perf_counter() - started, list(recording.warnings))
+                          time.perf_counter() - started, [*recording.warnings, *_at_bounds(subject, baseline)])
     diagnosis.explanation = explain(diagnosis, subject, nominal, recording.measured)
     return diagnosis
 
