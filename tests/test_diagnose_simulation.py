@@ -45,6 +45,15 @@ def test_parameterised_plant_reproduces_the_model_for_any_values():
         plant.sensor_Nmm({"hysteresis_share": 1.5}, alpha, np.ones_like(t))
     with pytest.raises(ParameterError, match="compiled into this plant"):
         plant.sensor_Nmm({"coil_inductance_H": 0.1}, alpha, np.ones_like(t))
+    with pytest.raises(ParameterError, match=r"duty alpha \[-\] must lie in \[0, 1\], got 1.5"):
+        plant.sensor_Nmm({}, np.full(10, 1.5), np.ones(10))
+
+
+def test_a_recorded_duty_out_of_range_is_refused():
+    t = np.arange(0.0, 2.0, 5e-3)
+    table = pd.DataFrame({"t_s": t, "alpha": np.where(t > 1.0, 1.5, 0.5), "T_Nmm": 50.0 + np.sin(t)})
+    with pytest.raises(ParameterError, match=r"duty alpha \[-\] must lie in \[0, 1\], got 1.5"):
+        ActuatorSubject().prepare(check_recording(table, "actuator"))
 
 
 def test_a_fractional_sensor_delay_shifts_the_reading():

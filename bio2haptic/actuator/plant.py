@@ -173,6 +173,17 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
     return [*new_state, *delay_line], [measured, torque, current, field, coil_C, housing_C]
 
 
+def check_duty(alpha) -> np.ndarray:
+    """Duty as a float array: a non-empty 1-D sequence in [0, 1], or a :class:`ParameterError`."""
+    duty = np.asarray(alpha, dtype=float)
+    if duty.ndim != 1 or duty.size == 0:
+        raise ParameterError("duty alpha must be a non-empty 1-D sequence")
+    if not np.all(np.isfinite(duty)) or duty.min() < 0.0 or duty.max() > 1.0:
+        bad = duty[~(np.isfinite(duty) & (duty >= 0.0) & (duty <= 1.0))][0]
+        raise ParameterError(f"duty alpha [-] must lie in [0, 1], got {bad}")
+    return duty
+
+
 @dataclass(frozen=True, eq=False)
 class OpenLoopRun:
     """An open-loop run sampled at the control rate."""
@@ -245,12 +256,7 @@ class ActuatorModel:
         ``seed`` fixes the sensor noise (None: noise-free); ``state`` defaults to
         :meth:`initial_state`.
         """
-        duty = np.asarray(alpha, dtype=float)
-        if duty.ndim != 1 or duty.size == 0:
-            raise ParameterError("duty alpha must be a non-empty 1-D sequence")
-        if not np.all(np.isfinite(duty)) or duty.min() < 0.0 or duty.max() > 1.0:
-            bad = duty[~(np.isfinite(duty) & (duty >= 0.0) & (duty <= 1.0))][0]
-            raise ParameterError(f"duty alpha [-] must lie in [0, 1], got {bad}")
+        duty = check_duty(alpha)
         omega = np.broadcast_to(np.asarray(omega_rad_s, dtype=float), duty.shape)
         check_finite("rotor speed omega", float(np.max(np.abs(omega))), "rad/s")
         noise = np.zeros_like(duty) if seed is None else np.random.default_rng(seed).standard_normal(duty.size)
@@ -302,6 +308,7 @@ class ParameterisedPlant:
         checked = dataclasses.replace(self.parameters, **values)  # raises ParameterError on a bad value
         start = [*ActuatorModel(checked, dt_s=self.model.dt_s, mechanisms=self.model.mechanisms).initial_state(),
                  *(getattr(checked, name) for name in self.names)]
-        inputs = np.vstack([np.clip(alpha, 0.0, 1.0), omega_rad_s, np.zeros_like(alpha)])
+        duty = check_duty(alpha)
+        inputs = np.vstack([duty, omega_rad_s, np.zeros_like(duty)])
         outputs, _ = self._rolled.run(start, inputs)
         return outputs[0]

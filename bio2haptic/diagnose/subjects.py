@@ -17,11 +17,12 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.integrate import cumulative_trapezoid
 
 from bio2haptic.actuator import damper
 from bio2haptic.actuator.parameters import ActuatorParameters, load_actuator_parameters
 from bio2haptic.actuator.plant import DEFAULT_MECHANISMS as KNOB_MECHANISMS
-from bio2haptic.actuator.plant import ParameterisedPlant
+from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters, stick_times
 from tissue_models.parameters import load_parameter_set
@@ -246,7 +247,7 @@ class ActuatorSubject:
         t = table["t_s"].to_numpy()
         dt = float(np.median(np.diff(t)))
         if "alpha" in table:
-            duty = table["alpha"].to_numpy()
+            duty = check_duty(table["alpha"].to_numpy())
         else:  # a current-commanded recording: the steady duty that drives that current through the cold coil
             p = self.parameters
             duty = np.clip(table["i_A"].to_numpy() * p.coil_resistance_20C_ohm / p.supply_voltage_V, 0.0, 1.0)
@@ -282,8 +283,7 @@ class ActuatorSubject:
         table = recording.table
         if "omega_rad_s" not in table:
             return []
-        t, omega = table["t_s"].to_numpy(), table["omega_rad_s"].to_numpy()
-        angle = np.concatenate([[0.0], np.cumsum(0.5 * (omega[1:] + omega[:-1]) * np.diff(t))])
+        angle = cumulative_trapezoid(table["omega_rad_s"].to_numpy(), table["t_s"].to_numpy(), initial=0.0)
         return [wave(k * angle) for k in range(1, ANGLE_HARMONICS + 1) for wave in (np.sin, np.cos)]
 
     def labels(self, recording: Recording, predicted: np.ndarray) -> tuple[np.ndarray, dict]:
