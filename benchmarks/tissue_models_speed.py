@@ -18,7 +18,7 @@ import numpy as np
 from tissue_models import analytic
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
-from tissue_models.parameters import load_parameter_set
+from tissue_models.parameter_sets import load_parameter_set
 from tissue_models.schedules import FlowSchedule
 
 REPEATS = 7

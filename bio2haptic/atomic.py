@@ -26,7 +26,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from . import interrupts
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
 from pathlib import Path
 
-from tissue_models.validation import ParameterError, read_text
+from kernel.validation import ParameterError, read_text
 
 KINDS = ("infusion", "needle", "procedure")
 CONTROLLERS = ("hhc", "ffpi", "pid")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel

@@ -12,7 +12,7 @@ import io as _text_io
 import numpy as np
 import pandas as pd
 
-from tissue_models.validation import ParameterError, read_text
+from kernel.validation import ParameterError, read_text
 
 
 def read_csv(path: str | Path, what: str) -> pd.DataFrame:

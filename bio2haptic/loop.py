@@ -16,8 +16,8 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from tissue_models.ops import CasadiMath, PythonMath, RolledStep
-from tissue_models.validation import ParameterError
+from kernel.ops import CasadiMath, PythonMath, RolledStep
+from kernel.validation import ParameterError
 
 from .actuator.plant import OUTPUTS as PLANT_OUTPUTS
 from .actuator.plant import ActuatorModel, plant_step

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def rmse(reference, torque, mask=None) -> float:

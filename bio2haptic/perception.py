@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tissue_models.validation import check_range
+from kernel.validation import check_range
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 

@@ -19,9 +19,9 @@ import pandas as pd
 
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
-from tissue_models.parameters import load_parameter_set, resolve
+from tissue_models.parameter_sets import load_parameter_set, resolve
 from tissue_models.schedules import FlowSchedule
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from . import atomic, io, metrics, perception, plots
 from .actuator import parameters as actuator_parameters
@@ -104,7 +104,7 @@ def case_inputs(case: Case, actuator: str = KNOB_ACTUATOR) -> dict[str, Path | N
     if case.kind != "infusion":
         inputs["needle_parameters"] = resolve(case.needle_parameters)
     inputs["actuator_parameters"] = actuator_parameters.resolve(actuator)
-    inputs["controller_parameters"] = hhc.PARAMETER_DIR / f"{KNOB_CONTROLLER}.toml"
+    inputs["controller_parameters"] = hhc.CONTROLLER_SETS.resolve(KNOB_CONTROLLER)
     return inputs
 
 

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from tissue_models.validation import ParameterError  # noqa: E402
+from kernel.validation import ParameterError  # noqa: E402
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # a figure's format follows its file name
 

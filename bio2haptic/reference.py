@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tissue_models.validation import ParameterError, check_positive, check_range
+from kernel.validation import ParameterError, check_positive, check_range
 
 # Qiang et al. (seed paper), Sec. "Open-loop": adjustable range about 20-300 N·mm.
 TORQUE_LOW_NMM = 20.0

@@ -1,7 +1,7 @@
 import pytest
 
 from tissue_models.infusion import InfusionParameters
-from tissue_models.parameters import load_parameter_set
+from tissue_models.parameter_sets import load_parameter_set
 
 
 @pytest.fixture(scope="session")

@@ -8,7 +8,7 @@ import pytest
 from bio2haptic.actuator.parameters import load_actuator_parameters
 from bio2haptic.actuator.plant import ActuatorModel
 from bio2haptic.identify import branches
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 @pytest.fixture(scope="module")

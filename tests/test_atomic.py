@@ -6,7 +6,7 @@ import signal
 import pytest
 
 from bio2haptic import atomic, interrupts
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def leftovers(folder):

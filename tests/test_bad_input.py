@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tissue_models.infusion import InfusionModel
-from tissue_models.parameters import ParameterError
+from kernel.validation import ParameterError
 from tissue_models.schedules import FlowSchedule
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from tissue_models import compile_cache
-from tissue_models.ops import _compile, generated_c
+from kernel import compile_cache
+from kernel.ops import _compile, generated_c
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 OTHER_USER = 65534  # nobody

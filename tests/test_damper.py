@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bio2haptic.actuator.damper import damper_force, kinematics, load_damper_parameters
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 @pytest.fixture(scope="module")

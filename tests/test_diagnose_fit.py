@@ -11,7 +11,7 @@ from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import InfusionSubject, subject_for
 from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel
 from tissue_models.schedules import FlowSchedule
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 NOISE_PA = 5.0
 

@@ -10,7 +10,7 @@ from bio2haptic.actuator.plant import ActuatorModel, ParameterisedPlant
 from bio2haptic.diagnose.recording import averaged, check_recording
 from bio2haptic.diagnose.subjects import ActuatorSubject, NeedleSubject, simulation_samples
 from tissue_models.needle import NeedleModel, NeedleMotion
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def test_a_still_needle_is_simulated_on_few_samples_with_the_full_answer():

@@ -9,7 +9,7 @@ import pytest
 from bio2haptic import pipeline
 from bio2haptic.control import hhc
 from bio2haptic.control.export_c import export_c
-from tissue_models.ops import PythonMath
+from kernel.ops import PythonMath
 
 COMPILER = shutil.which("cc") or shutil.which("gcc")
 

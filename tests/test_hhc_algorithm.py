@@ -4,7 +4,7 @@ import pytest
 
 from bio2haptic.control import hhc
 from bio2haptic.control.tables import HHCTables
-from tissue_models.ops import PythonMath
+from kernel.ops import PythonMath
 
 # linear backbone alpha = (T - 8.25)/300; constant compensation curves 0.01 and 0.03 at 100 and 1000 N mm/s
 TABLES = HHCTables([8.25, 308.25], [0.0, 1.0], [100.0, 1000.0], [0.0, 1.0], [[0.01, 0.01], [0.03, 0.03]])

@@ -13,8 +13,8 @@ from bio2haptic.control import baselines, hhc
 from bio2haptic.control.tables import HHCTables
 from bio2haptic.identify import identify_tables, model_sweeps
 from bio2haptic.loop import ClosedLoop, make_controller
-from tissue_models.ops import PythonMath
-from tissue_models.validation import ParameterError
+from kernel.ops import PythonMath
+from kernel.validation import ParameterError
 
 GAINS = baselines.PIDGains(2e-3, 0.1, 0.005)
 

@@ -8,7 +8,7 @@ from bio2haptic import pipeline
 from bio2haptic.actuator.plant import ActuatorModel
 from bio2haptic.cli import main
 from bio2haptic.reference import Scaling, make_reference
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 BINARY = bytes(range(256)) * 8
 

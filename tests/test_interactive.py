@@ -11,7 +11,7 @@ from bio2haptic.cases import load_case
 from bio2haptic.interactive import play
 from bio2haptic.interactive.operator import PARAMETER_DIR, load_operator
 from tissue_models.needle import NeedleMotion
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 DEFAULT = (PARAMETER_DIR / "hand_default.toml").read_text()
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bio2haptic import metrics
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def first_order_square(tau_s=0.02, low=50.0, high=250.0, plateau_s=1.0, cycles=3, dt=1e-3):

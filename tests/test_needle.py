@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tissue_models.needle import PHASES, NeedleModel, NeedleMotion, load_needle_parameters
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 @pytest.fixture(scope="module")
@@ -223,8 +223,8 @@ def test_online_step_rejects_impossible_speed(brain):
 
 
 def test_needle_files_reject_unknown_layer_keys(tmp_path):
-    from tissue_models.parameters import PARAMETER_DIR
-    text = (PARAMETER_DIR / "needle_brain.toml").read_text()
+    from tissue_models.parameter_sets import TISSUE_SETS
+    text = (TISSUE_SETS.folder / "needle_brain.toml").read_text()
     broken = tmp_path / "broken.toml"
     broken.write_text(text.replace("[layers.grey_matter]\n", "[layers.grey_matter]\ncutting_force_mN = 15.0\n"))
     with pytest.raises(ParameterError, match=r"\[layers.grey_matter\]: unknown keys \['cutting_force_mN'\]"):

@@ -16,7 +16,7 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
 
 def _directories_with_code_or_data() -> set[str]:
     found = set()
-    for top in ("bio2haptic", "tissue_models"):
+    for top in ("kernel", "tissue_models", "bio2haptic"):
         for folder in [ROOT / top, *(ROOT / top).rglob("*")]:
             if folder.is_dir() and folder.name != "__pycache__" and any(
                     item.suffix in (".py", ".toml") for item in folder.iterdir()):

@@ -6,8 +6,10 @@ import tomllib
 import pytest
 
 from tissue_models.infusion import InfusionParameters
-from tissue_models.parameters import (PARAMETER_DIR, ParameterError, builtin_sets, load_parameter_set,
-                                      parse_parameter_table)
+from kernel.parameters import ParameterError, parse_parameter_table
+from tissue_models.parameter_sets import TISSUE_SETS, builtin_sets, load_parameter_set
+
+PARAMETER_DIR = TISSUE_SETS.folder
 
 
 def _document():

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from bio2haptic.diagnose.recording import check_recording, infer_kind, read_recording
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def infusion_table(n=200):

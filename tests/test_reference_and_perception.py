@@ -5,7 +5,7 @@ import pytest
 
 from bio2haptic import perception
 from bio2haptic.reference import STEVENS_EXPONENT, Scaling, make_reference, scale
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 
 def test_physical_gain_keeps_ratios_and_clips_loudly():

@@ -22,7 +22,7 @@ from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.client import stream
 from bio2haptic.rig.simulator import UdpRig
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 KEY = b"test-key-0123456789abcdef"
 

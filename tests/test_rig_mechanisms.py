@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from bio2haptic.actuator.parameters import load_actuator_mechanisms, load_actuator_parameters
+from bio2haptic.actuator.parameters import ACTUATOR_SETS, load_actuator_mechanisms, load_actuator_parameters
 from bio2haptic.actuator.plant import DEFAULT_MECHANISMS, ActuatorModel, load_actuator_model
 from bio2haptic.tuning import simc_gains, step_test, StepModel
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 RIG = ("shaft_ripple", "drive_speed_ripple", "driver_dead_time", "duty_quantisation")
 
@@ -125,7 +125,7 @@ def test_calibrated_set_is_loadable_by_name_and_the_original_stays(knob):
 
 
 def test_a_bad_mechanisms_table_is_refused(tmp_path):
-    text = (load_actuator_parameters.__globals__["PARAMETER_DIR"] / "mrf_knob.toml").read_text()
+    text = ACTUATOR_SETS.resolve("mrf_knob").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(text + '\n[mechanisms]\nswitched = ["shaft_ripple"]\n')
     with pytest.raises(ParameterError, match="mechanisms"):

@@ -14,7 +14,7 @@ from bio2haptic.cases import load_case
 from bio2haptic.cli import main
 from bio2haptic.diagnose import report as diagnosis_report
 from bio2haptic.diagnose.subjects import DamperSubject
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 JPEG, PNG = b"\xff\xd8\xff", b"\x89PNG"
 

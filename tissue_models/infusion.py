@@ -39,7 +39,7 @@ import numpy as np
 
 from .permeability import LAWS, PermeabilityLaw
 from .schedules import FlowSchedule, check_flow
-from .validation import ParameterError, check_mechanisms, check_positive, check_range, store_floats
+from kernel.validation import ParameterError, check_mechanisms, check_positive, check_range, store_floats
 
 MECHANISMS = ("strain_dependent_permeability", "cavity_compliance", "line_compliance", "backflow",
               "tissue_viscoelasticity", "sensor_drift")

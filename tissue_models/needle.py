@@ -36,9 +36,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .ops import CasadiMath, NumpyMath, PythonMath, RolledStep
-from .parameters import ParameterSet, check_keys, parse_meta, parse_values, read_toml, table
-from .validation import (ParameterError, check_increasing, check_mechanisms, check_positive, check_range,
+from kernel.ops import CasadiMath, NumpyMath, PythonMath, RolledStep
+from kernel.parameters import ParameterSet, check_keys, parse_meta, parse_values, table
+
+from .parameter_sets import read_toml
+from kernel.validation import (ParameterError, check_increasing, check_mechanisms, check_positive, check_range,
                          store_floats)
 
 MECHANISMS = ("contact_viscoelasticity", "rate_dependent_rupture", "velocity_dependent_friction", "tissue_relaxation",
@@ -411,7 +413,7 @@ def needle_step(state, kinematics, p: NeedleParameters, ops):
     ``state`` follows :data:`STATE` plus one ruptured flag per layer; ``kinematics`` is
     what :func:`needle_kinematics` gives for this sample; outputs follow :data:`OUTPUTS`
     (``ruptured_layer`` is the 1-based index of the layer whose membrane ruptured at this
-    sample, else 0). ``ops`` is a namespace of :mod:`tissue_models.ops`.
+    sample, else 0). ``ops`` is a namespace of :mod:`kernel.ops`.
     """
     maxwell, tip, friction, friction_at_stick, tip_at_stick, transient, retracting = state[: len(STATE)]
     ruptured = list(state[len(STATE):])

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .validation import ParameterError
+from kernel.validation import ParameterError
 
 LAWS = ("constant", "exponential", "holmes_mow")
 

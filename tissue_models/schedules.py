@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .validation import ParameterError, check_increasing, check_range
+from kernel.validation import ParameterError, check_increasing, check_range
 
 # Convection-enhanced delivery runs at 0.1–10 µL/min (1.7e-12–1.7e-10 m³/s; Morrison et al.
 # 1999, Am J Physiol 277:R1218). Anything above 1e-8 m³/s (600 µL/min) is a unit mistake.

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import lfilter
 
-from tissue_models.parameters import ParameterSet, load_parameter_set
-from tissue_models.validation import ParameterError, check_mechanisms, check_range, store_floats
+from kernel.parameters import ParameterSet, load_parameter_file
+from kernel.validation import ParameterError, check_mechanisms, check_range, store_floats
 
 MECHANISMS = ("hysteresis", "field_lag", "magnetic_saturation", "speed_dependent_viscous", "sensor_delay")
 PARAMETERS = Path(__file__).with_name("parameters") / "mr_damper.toml"
@@ -63,7 +63,7 @@ class DamperParameters:
 
 
 def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[DamperParameters]:
-    return load_parameter_set(path, DamperParameters)
+    return load_parameter_file(path, DamperParameters)
 
 
 def _first_order_lag(t_s: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:

@@ -6,10 +6,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from tissue_models.parameters import ParameterSet, parse_parameter_table, read_toml
-from tissue_models.validation import ParameterError, check_positive, check_range
+from kernel.parameters import ParameterLibrary, ParameterSet, parse_parameter_table
+from kernel.validation import ParameterError, check_positive, check_range
 
-PARAMETER_DIR = Path(__file__).with_name("parameters")
+ACTUATOR_SETS = ParameterLibrary(Path(__file__).with_name("parameters"), "actuator parameter set")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -126,20 +126,12 @@ class ActuatorParameters:
         return 1e3 * self.gap_count * math.pi * (ro**4 - ri**4) / (2.0 * self.gap_m)
 
 
-def resolve(name_or_path: str | Path) -> Path:
-    """The file of a built-in actuator parameter set given its name, or the given ``.toml`` path."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml":
-        path = PARAMETER_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            names = sorted(item.stem for item in PARAMETER_DIR.glob("*.toml"))
-            raise ParameterError(f"unknown actuator parameter set {str(name_or_path)!r}; built-in: {names}")
-    return path
+resolve = ACTUATOR_SETS.resolve
 
 
 def _read(name_or_path: str | Path) -> tuple[dict, str, tuple[str, ...] | None]:
     """The parsed file, where it came from, and its ``[mechanisms]`` list (None when the file has none)."""
-    data, where = read_toml(resolve(name_or_path))
+    data, where = ACTUATOR_SETS.read_toml(name_or_path)
     if "mechanisms" not in data:
         return data, where, None
     table = data.pop("mechanisms")

@@ -30,8 +30,8 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from tissue_models.ops import CasadiMath, PythonMath, RolledStep
-from tissue_models.validation import ParameterError, check_finite, check_mechanisms, check_range
+from kernel.ops import CasadiMath, PythonMath, RolledStep
+from kernel.validation import ParameterError, check_finite, check_mechanisms, check_range
 
 from .parameters import ActuatorParameters, load_actuator_mechanisms, load_actuator_parameters
 

@@ -16,7 +16,7 @@ import sys
 import time
 from contextlib import contextmanager
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 CONNECT_TIMEOUT_S = 10.0
 

@@ -34,7 +34,7 @@ import pandas as pd
 from bio2haptic import atomic, interrupts
 from bio2haptic.cases import load_case
 from bio2haptic.diagnose.recording import KINDS
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .cluster import Progress, worker_count
 

@@ -39,7 +39,7 @@ from bio2haptic import atomic
 from bio2haptic.cases import Case
 from bio2haptic.io import refuse_overwrite
 from tissue_models.infusion import InfusionParameters
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .cluster import Progress
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tissue_models.ops import piecewise_linear
-from tissue_models.validation import ParameterError, check_positive, check_range
+from kernel.ops import piecewise_linear
+from kernel.validation import ParameterError, check_positive, check_range
 
 from .hhc import HHCParameters, low_pass
 from .safety import clean_input, pi_integral, saturate

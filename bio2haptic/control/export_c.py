@@ -15,7 +15,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from tissue_models.ops import CasadiMath
+from kernel.ops import CasadiMath
 
 from .. import atomic, io
 from .hhc import OUTPUTS, STATE, HHCParameters, hhc_step, initial_state

@@ -1,7 +1,7 @@
 """The hierarchical hysteresis-compensated controller (HHC): the seed paper's Algorithm 1.
 
 One sample of the controller is :func:`hhc_step`, written once over a math namespace
-(``tissue_models.ops``) so the same definition runs in Python, in CasADi (batch runs and
+(``kernel.ops``) so the same definition runs in Python, in CasADi (batch runs and
 generated C) and on the rig. Equation numbers refer to Sec. IV of the seed paper.
 """
 
@@ -11,14 +11,14 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from tissue_models.ops import piecewise_linear
-from tissue_models.parameters import ParameterSet, load_parameter_set
-from tissue_models.validation import ParameterError, check_positive, check_range, store_floats
+from kernel.ops import piecewise_linear
+from kernel.parameters import ParameterLibrary, ParameterSet
+from kernel.validation import ParameterError, check_positive, check_range, store_floats
 
 from .safety import clean_input, pi_integral, saturate
 from .tables import HHCTables
 
-PARAMETER_DIR = Path(__file__).with_name("parameters")
+CONTROLLER_SETS = ParameterLibrary(Path(__file__).with_name("parameters"), "controller parameter set")
 
 STATE = ("reference_f_Nmm", "measured_f_Nmm", "branch", "span", "error_prev_Nmm", "alpha_prev", "integral_Nmm")
 OUTPUTS = ("alpha", "alpha_ff", "alpha_hys", "alpha_fb", "alpha_smc", "branch", "rate_Nmm_s", "span",
@@ -72,10 +72,7 @@ class HHCParameters:
 
 
 def load_hhc_parameters(name_or_path: str | Path = "hhc_table2") -> ParameterSet[HHCParameters]:
-    path = Path(name_or_path)
-    if path.suffix != ".toml":
-        path = PARAMETER_DIR / f"{name_or_path}.toml"
-    return load_parameter_set(path, HHCParameters)
+    return CONTROLLER_SETS.load(name_or_path, HHCParameters)
 
 
 def initial_state(p: HHCParameters) -> list[float]:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_models.validation import ParameterError, read_text
+from kernel.validation import ParameterError, read_text
 
 
 MIN_BACKBONE_SPAN_NMM = 5.0  # the knob's backbone spans ~290 N·mm; 0.3 would be N·m

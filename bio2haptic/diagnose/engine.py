@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording, averaged

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from bio2haptic.io import numeric_columns, read_csv
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 KINDS = {
     "infusion": (("t_s", "Q_m3_s", "p_Pa"), ()),

@@ -19,7 +19,7 @@ from bio2haptic.provenance import provenance
 from tissue_models.infusion import DEFAULT_MECHANISMS as INFUSION_NOMINAL
 from tissue_models.needle import DEFAULT_MECHANISMS as NEEDLE_NOMINAL
 from tissue_models.needle import load_needle_parameters
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .engine import Diagnosis, diagnose
 from .recording import read_recording

@@ -25,9 +25,9 @@ from bio2haptic.actuator.plant import DEFAULT_MECHANISMS as KNOB_MECHANISMS
 from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters, stick_times
-from tissue_models.parameters import load_parameter_set
+from tissue_models.parameter_sets import load_parameter_set
 from tissue_models.schedules import FlowSchedule
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .recording import Recording
 

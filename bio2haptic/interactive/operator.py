@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_models.parameters import parse_meta
-from tissue_models.validation import ParameterError, check_positive, check_range, read_text
+from kernel.parameters import parse_meta
+from kernel.validation import ParameterError, check_positive, check_range, read_text
 
 PARAMETER_DIR = Path(__file__).with_name("parameters")
 DEFAULT_OPERATOR = "hand_default"

@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 
 from tissue_models.needle import NeedleModel, load_needle_parameters
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from .. import atomic, io
 from ..cases import Case

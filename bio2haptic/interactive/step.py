@@ -1,7 +1,7 @@
 """The interactive needle driver: knob angle → needle depth → tissue force → brake torque → HHC.
 
 One sample, :func:`interactive_step`, is written once over a math namespace
-(``tissue_models.ops``) and built once as a CasADi function
+(``kernel.ops``) and built once as a CasADi function
 (:attr:`InteractiveNeedle.step_function`), the same way as the HHC, so it can later be
 generated as C for the real-time target. Equations and sources: ``docs/interactive.md``.
 
@@ -26,8 +26,8 @@ import numpy as np
 
 from tissue_models.needle import OUTPUTS as NEEDLE_OUTPUTS
 from tissue_models.needle import PHASES, NeedleModel, needle_kinematics, needle_step
-from tissue_models.ops import CasadiMath, PythonMath, RolledStep
-from tissue_models.validation import ParameterError, check_range
+from kernel.ops import CasadiMath, PythonMath, RolledStep
+from kernel.validation import ParameterError, check_range
 
 from ..control import hhc
 from ..control.hhc import HHCParameters

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from . import protocol as p
 from .host import HostSession, StreamResult

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 from . import protocol as p
 

@@ -17,7 +17,7 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from tissue_models.validation import ParameterError
+from kernel.validation import ParameterError
 
 MAGIC = b"B2H2"
 VERSION = 2

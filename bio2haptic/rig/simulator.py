@@ -19,8 +19,8 @@ import time
 import casadi as ca
 import numpy as np
 
-from tissue_models.ops import CasadiMath
-from tissue_models.validation import ParameterError
+from kernel.ops import CasadiMath
+from kernel.validation import ParameterError
 
 from ..actuator.plant import ActuatorModel
 from ..loop import Controller

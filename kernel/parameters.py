@@ -7,7 +7,8 @@ A parameter file has three tables::
     [sources]     one source string for every key of [parameters]
 
 Unknown or missing keys are errors, so a typo never falls back to a default.
-Built-in sets live in ``tissue_models/parameters/NAME.toml`` and are found by name.
+Each package ships its built-in sets in a folder, a :class:`ParameterLibrary`, where they
+are found by name (``tissue_models/parameters/NAME.toml``, the actuator's, the controller's).
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from typing import Generic, TypeVar
 
 from .validation import ParameterError, read_text
 
-PARAMETER_DIR = Path(__file__).with_name("parameters")
 META_KEYS = ("name", "title", "source", "doi", "notes")
 
 T = TypeVar("T")
@@ -43,24 +43,6 @@ class ParameterSet(Generic[T]):
     values: T
     meta: ParameterMeta
     sources: dict[str, str]
-
-
-def builtin_sets() -> list[str]:
-    """Names of the parameter sets shipped with the package."""
-    return sorted(path.stem for path in PARAMETER_DIR.glob("*.toml"))
-
-
-def resolve(name_or_path: str | Path) -> Path:
-    """Path of a built-in set given its name, or the given path itself."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml":
-        return path
-    candidate = PARAMETER_DIR / f"{name_or_path}.toml"
-    if not candidate.exists():
-        raise ParameterError(
-            f"unknown parameter set {str(name_or_path)!r}; built-in sets: {', '.join(builtin_sets())}"
-        )
-    return candidate
 
 
 def check_keys(where: str, found: set[str], expected: set[str]) -> None:
@@ -105,9 +87,8 @@ def parse_parameter_table(data: dict, cls: type[T], where: str) -> ParameterSet[
     return ParameterSet(values=cls(**values), meta=parse_meta(data, where), sources=sources)
 
 
-def read_toml(name_or_path: str | Path) -> tuple[dict, str]:
-    """Parsed TOML of a built-in set or file, and where it came from (for messages)."""
-    path = resolve(name_or_path)
+def read_toml_file(path: Path) -> tuple[dict, str]:
+    """Parsed TOML of a file, and where it came from (for messages)."""
     try:
         return tomllib.loads(read_text(path, "a parameter set (TOML)")), str(path)
     except FileNotFoundError:
@@ -116,7 +97,40 @@ def read_toml(name_or_path: str | Path) -> tuple[dict, str]:
         raise ParameterError(f"{path}: not valid TOML ({error})") from None
 
 
-def load_parameter_set(name_or_path: str | Path, cls: type[T]) -> ParameterSet[T]:
-    """Load a parameter set by built-in name or file path into ``cls``."""
-    data, where = read_toml(name_or_path)
+def load_parameter_file(path: str | Path, cls: type[T]) -> ParameterSet[T]:
+    """Load one parameter file into ``cls``."""
+    data, where = read_toml_file(Path(path))
     return parse_parameter_table(data, cls, where)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterLibrary:
+    """A folder of built-in parameter sets, found by name; a ``.toml`` path is taken as it is.
+
+    ``what`` names the sets in messages ("parameter set", "actuator parameter set").
+    """
+
+    folder: Path
+    what: str = "parameter set"
+
+    def names(self) -> list[str]:
+        """Names of the built-in sets."""
+        return sorted(path.stem for path in self.folder.glob("*.toml"))
+
+    def resolve(self, name_or_path: str | Path) -> Path:
+        """Path of a built-in set given its name, or the given path itself."""
+        path = Path(name_or_path)
+        if path.suffix == ".toml":
+            return path
+        candidate = self.folder / f"{name_or_path}.toml"
+        if not candidate.exists():
+            raise ParameterError(f"unknown {self.what} {str(name_or_path)!r}; built-in sets: {', '.join(self.names())}")
+        return candidate
+
+    def read_toml(self, name_or_path: str | Path) -> tuple[dict, str]:
+        """Parsed TOML of a built-in set or file, and where it came from."""
+        return read_toml_file(self.resolve(name_or_path))
+
+    def load(self, name_or_path: str | Path, cls: type[T]) -> ParameterSet[T]:
+        """Load a set by built-in name or file path into ``cls`` (``[meta]``, ``[parameters]``, ``[sources]``)."""
+        return load_parameter_file(self.resolve(name_or_path), cls)

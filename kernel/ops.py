@@ -111,7 +111,7 @@ class RolledStep:
     The step is rolled over chunks of ``chunk`` samples (``mapaccum``) and called through
     zero-copy buffers, so a long run costs one call per chunk. With ``compiled=True`` the
     rolled chunk is generated as C and built with the system C compiler (cached per user by
-    the hash of its source, :mod:`tissue_models.compile_cache`); without a compiler it falls back to CasADi's virtual machine, and
+    the hash of its source, :mod:`kernel.compile_cache`); without a compiler it falls back to CasADi's virtual machine, and
     :attr:`compiled` says which one runs.
     """
 
@@ -184,7 +184,7 @@ def generated_c(function: ca.Function) -> tuple[str, str]:
 def _compile(function: ca.Function) -> ca.Function | None:
     """``function`` as a shared library built from CasADi's generated C, or None if no compiler.
 
-    The library comes from the per-user compile cache (:mod:`tissue_models.compile_cache`).
+    The library comes from the per-user compile cache (:mod:`kernel.compile_cache`).
     """
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
