@@ -2,7 +2,7 @@
 
     python benchmarks/diagnose_blind.py [--workers 2] [--kinds infusion,needle,actuator,damper] [--skip N]
 
-The cases and their generator are in bio2haptic/diagnose/blind.py; the case list and its
+The cases and their generator are in bio2haptic/benchmarks/blind.py; the case list and its
 seeds are fixed before anything is diagnosed, and the diagnosis sees only the recordings.
 Prints per-kind accuracy, the scores against their goals and the confusion matrix.
 """
@@ -16,7 +16,7 @@ import time
 import pandas as pd
 from dask.distributed import Client, LocalCluster, as_completed
 
-from bio2haptic.diagnose.blind import cases, confusion, run_case, score
+from bio2haptic.benchmarks.blind import cases, confusion, run_case, score
 
 GOALS = {"top1_single_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou_local": ">= 0.5",
          "median_holdout_ratio_effects": "<= 0.7"}

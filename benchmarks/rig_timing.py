@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.control.export_c import export_c
 from bio2haptic.loop import make_controller
 from bio2haptic.rig.simulator import UdpRig, timing_summary
@@ -173,7 +173,7 @@ def main() -> None:
     parser.add_argument("--no-realtime", dest="realtime", action="store_false",
                         help="leave the rig's loop at normal priority (default: SCHED_FIFO when permitted)")
     options = parser.parse_args()
-    plant, parameters, tables = pipeline.knob()
+    plant, parameters, tables = load_knob()
     rig = UdpRig(KEY, make_controller("hhc", parameters, tables), plant, log_duty=True)
     done = threading.Event()
     worker = threading.Thread(target=lambda: rig.run(should_stop=done.is_set, realtime=options.realtime), daemon=True)

@@ -33,8 +33,9 @@ from pathlib import Path
 
 from kernel.validation import ParameterError, read_text
 
+from .control.registry import CONTROLLER_NAMES as CONTROLLERS
+
 KINDS = ("infusion", "needle", "procedure")
-CONTROLLERS = ("hhc", "ffpi", "pid")
 SECTIONS = {
     "case": {"title", "context", "sources"},
     "model": {"kind", "infusion_parameters", "needle_parameters", "mechanisms", "needle_mechanisms", "overrides"},

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from . import interrupts
 from .cases import Case, check_library, load_case
+from .control.registry import CONTROLLER_NAMES
+from .kinds import KINDS
 from .provenance import package_version
 
 
@@ -58,7 +60,7 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--playback-s", type=float, default=None,
                         help="render the whole procedure in this many seconds (default: 60 s for --Q, the case's own "
                         "setting otherwise)")
-    render.add_argument("--controller", choices=["hhc", "ffpi", "pid"], default=None,
+    render.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                         help="controller on the knob (default: the case's, hhc)")
     render.add_argument("--seed", type=int, default=0, help="seed of the knob model's sensor noise (default 0)")
     render.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
@@ -98,7 +100,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     rig.add_argument("--listen", default="127.0.0.1:9870", metavar="HOST:PORT", help="default 127.0.0.1:9870")
     rig.add_argument("--key-file", type=Path, default=None, help="pre-shared key (default: $BIO2HAPTIC_RIG_KEY)")
-    rig.add_argument("--controller", choices=["hhc", "ffpi", "pid"], default="hhc")
+    rig.add_argument("--controller", choices=CONTROLLER_NAMES, default="hhc")
     rig.add_argument("--seed", type=int, default=0, help="sensor noise seed of each stream")
     rig.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
@@ -146,7 +148,7 @@ def _build_parser() -> argparse.ArgumentParser:
     diagnosis.add_argument("recording", type=Path, help="CSV, TDMS or Parquet with unit-suffixed columns")
     source = diagnosis.add_mutually_exclusive_group(required=True)
     source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
-    source.add_argument("--kind", choices=["infusion", "needle", "actuator", "damper"],
+    source.add_argument("--kind", choices=list(KINDS),
                         help="the kind's base model, every library mechanism off")
     diagnosis.add_argument("--holdout", type=Path, help="a second recording (another input) to score candidates on")
     diagnosis.add_argument("--json", type=Path, help="write the report as JSON here")
@@ -154,6 +156,7 @@ def _build_parser() -> argparse.ArgumentParser:
     diagnosis.add_argument("--force", action="store_true", help="overwrite existing outputs")
     _add_diagnose_batch(commands)
     _add_sweep(commands)
+    _add_mechanisms(commands)
 
     study = commands.add_parser(
         "pwm-study",
@@ -210,22 +213,24 @@ def _render(args: argparse.Namespace) -> None:
     else:
         raise ValueError("name a case (see 'bio2haptic cases') or give --Q and --kappa")
     _check_actuator(args.actuator)
-    from . import pipeline  # after the arguments were checked: bad input is refused at once
+    from . import io, pipeline  # after the arguments were checked: bad input is refused at once
+    from .knob import load_knob
 
     if len(cases) == 1:
         out = args.out or Path(f"render_{cases[0].name}")
-        rendering = pipeline.render_case(cases[0], out, controller=args.controller, force=args.force,
-                                         seed=args.seed, actuator=args.actuator)
-        _print_rendering(rendering)
+        io.refuse_overwrite([out / name for name in pipeline.RENDER_OUTPUTS], args.force)
+        rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
+        _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
     out = args.out or Path("render_family")
-    renderings, check, files = pipeline.render_family(cases, out, controller=args.controller, force=args.force,
-                                                      seed=args.seed, actuator=args.actuator)
-    for rendering in renderings:
+    io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
+    family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed)
+    family = pipeline.write_family(family, out, force=args.force)
+    for rendering in family.renderings:
         _print_rendering(rendering)
         print()
-    print(f"family          {check.status}: {check.message}")
-    print(f"wrote           {', '.join(str(path) for path in files)}")
+    print(f"family          {family.check.status}: {family.check.message}")
+    print(f"wrote           {', '.join(str(path) for path in family.files)}")
 
 
 def _check_actuator(name_or_path: str) -> None:
@@ -278,11 +283,11 @@ def _play(args: argparse.Namespace) -> None:
 
 
 def _export_c(args: argparse.Namespace) -> None:
-    from . import pipeline
     from .control.export_c import export_c
     from .control.tables import HHCTables
+    from .knob import load_knob
 
-    _, parameters, tables = pipeline.knob()
+    _, parameters, tables = load_knob()
     if args.tables is not None:
         tables = HHCTables.from_toml(args.tables)
     files = export_c(parameters, tables, args.out, force=args.force)
@@ -304,7 +309,7 @@ def _load_key(args: argparse.Namespace) -> bytes:
 
 
 def _rig_sim(args: argparse.Namespace) -> None:
-    from . import pipeline
+    from .knob import load_knob
     from .rig import protocol
     from .rig.simulator import UdpRig, timing_summary
 
@@ -313,8 +318,8 @@ def _rig_sim(args: argparse.Namespace) -> None:
         raise ValueError(f"--duration-s must be a positive number of seconds, got {args.duration_s}")
     key = _load_key(args)
     _check_actuator(args.actuator)
-    rig = UdpRig(key, pipeline.knob_controller(args.controller, args.actuator), pipeline.knob(args.actuator)[0],
-                 host=host, port=port, seed=args.seed)
+    knob = load_knob(args.actuator)
+    rig = UdpRig(key, knob.controller(args.controller), knob.plant, host=host, port=port, seed=args.seed)
     print(f"rig-sim listening on udp://{rig.address[0]}:{rig.address[1]} ({args.controller} on {args.actuator}, "
           "1 kHz); Ctrl-C stops",
           flush=True)
@@ -334,6 +339,7 @@ def _rig_sim(args: argparse.Namespace) -> None:
 
 def _stream(args: argparse.Namespace) -> int:
     from . import io, pipeline
+    from .knob import load_knob
     from .rig import protocol
     from .rig.client import check_record_path, stream
 
@@ -345,7 +351,7 @@ def _stream(args: argparse.Namespace) -> int:
         case = dataclasses.replace(case, playback_s=args.playback_s)
     io.refuse_overwrite([args.record], args.force)
     _check_actuator(args.actuator)
-    _, reference, checks = pipeline.prepare_reference(case, actuator=args.actuator)
+    _, reference, checks = pipeline.prepare_reference(case, knob=load_knob(args.actuator))
     failed = [check for check in checks if check.status == "fail"]
     if failed and not args.force:
         raise ValueError(f"case {case.name!r} fails its perceptual check {failed[0].name!r} ({failed[0].message}); "
@@ -457,8 +463,8 @@ def _diagnose(args: argparse.Namespace) -> None:
     if d.suggestion:
         print(f"suggestion      {d.suggestion}")
     for window in significant(d.mismatch)[:5]:
-        print(f"mismatch        {window['t_start_s']:.4g}-{window['t_end_s']:.4g} s  {window['phase']:<20} "
-              f"{window['regime']:<40} {100 * window['share_of_error']:4.0f} % of the error")
+        print(f"mismatch        {window.t_start_s:.4g}-{window.t_end_s:.4g} s  {window.phase or '':<20} "
+              f"{window.regime:<40} {100 * window.share_of_error:4.0f} % of the error")
     print(f"{'candidate':<40} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
     for model, evidence, accepted in d.candidates:
         name = "+".join(sorted(model.mechanisms - d.baseline.mechanisms))
@@ -482,6 +488,38 @@ COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "
             "play": _play}
 
 
+# -- mechanisms: every model's switchable physics, as its module declares it ---------------------
+def _add_mechanisms(commands) -> None:
+    listing = commands.add_parser(
+        "mechanisms", help="the switchable mechanisms of each model: nominal or optional, diagnosable, parameters",
+        description="Read from the mechanisms each model module declares: what a case's mechanisms list, a "
+        "diagnosis and an actuator file's [mechanisms] table may name.")
+    listing.add_argument("kind", nargs="?", choices=list(KINDS), help="one model (default: all)")
+    listing.add_argument("--markdown", action="store_true", help="print Markdown tables (as in the docs)")
+
+
+def _mechanisms(args: argparse.Namespace) -> None:
+    for index, kind in enumerate([KINDS[args.kind]] if args.kind else KINDS.values()):
+        catalogue = kind.catalogue()
+        if index:
+            print()
+        print(f"## {kind.name} ({kind.model})" if args.markdown else f"{kind.name} ({kind.model})")
+        if args.markdown:
+            print()
+            print(catalogue.markdown())
+            continue
+        for mechanism in catalogue:
+            role = "nominal" if mechanism.nominal else "option"
+            role += ", diagnosable" if mechanism.diagnosable else ""
+            print(f"  {mechanism.name:<30} {role:<22} {mechanism.doc}")
+            for p in mechanism.parameters:
+                print(f"  {'':<30} {'':<22}   {p.name} [{p.unit}], fit {p.low:g} .. {p.high:g}"
+                      f"{' (log)' if p.log else ''}")
+
+
+COMMANDS["mechanisms"] = _mechanisms
+
+
 # -- diagnose-batch: every recording of a folder on Dask -------------------------------------
 def _add_diagnose_batch(commands) -> None:
     batch = commands.add_parser(
@@ -494,7 +532,7 @@ def _add_diagnose_batch(commands) -> None:
                        "pattern such as 'runs/*.csv', or one file")
     source = batch.add_mutually_exclusive_group(required=True)
     source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
-    source.add_argument("--kind", choices=["infusion", "needle", "actuator", "damper"],
+    source.add_argument("--kind", choices=list(KINDS),
                         help="the kind's base model, every library mechanism off")
     batch.add_argument("--out", type=Path, default=Path("diagnose_batch"),
                        help="output folder (default diagnose_batch)")
@@ -546,7 +584,7 @@ def _add_sweep(commands) -> None:
                        "(default 0)")
     sweep.add_argument("--render", action="store_true", help="also run the closed loop on the knob model "
                        "(fidelity check, tracking RMSE)")
-    sweep.add_argument("--controller", choices=["hhc", "ffpi", "pid"], default=None,
+    sweep.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                        help="controller for --render and the feasibility check (default: the case's)")
     sweep.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                        help="the knob's actuator parameter set (default mrf_knob)")

@@ -54,12 +54,9 @@ def sweep_frequency_Hz(t_s: np.ndarray, alpha: np.ndarray) -> float:
     return float((crossings.size - 1) / (2.0 * (t_s[crossings[-1]] - t_s[crossings[0]])))
 
 
-def read_recording(path: str | Path) -> pd.DataFrame:
-    """A sweep recording with columns ``t_s``, ``alpha``, ``T_Nmm`` (others are kept)."""
-    try:
-        table = io.read_csv(path, "duty sweep recording")
-    except FileNotFoundError:
-        raise ParameterError(f"recording not found: {path}") from None
+def read_sweep(path: str | Path) -> pd.DataFrame:
+    """A sweep recording (CSV, TDMS or Parquet) with columns ``t_s``, ``alpha``, ``T_Nmm`` (others are kept)."""
+    table = io.read_table(path, "duty sweep recording")
     missing = [column for column in ("t_s", "alpha", "T_Nmm") if column not in table.columns]
     if missing:
         raise ParameterError(f"{path}: missing column(s) {missing}; have {list(table.columns)}")
@@ -187,7 +184,7 @@ def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = Non
     else:
         sweeps = []
         for path in recordings:
-            table = read_recording(path)
+            table = read_sweep(path)
             sweeps.append(branches(table["t_s"].to_numpy(), table["alpha"].to_numpy(), table["T_Nmm"].to_numpy()))
         origin = "recordings " + ", ".join(str(path) for path in recordings)
     tables = identify_tables(sweeps, torque_min_Nmm=torque_min_Nmm, source=origin)

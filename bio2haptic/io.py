@@ -33,6 +33,34 @@ def read_csv(path: str | Path, what: str) -> pd.DataFrame:
         raise ParameterError(f"{path}: not a readable CSV {what} ({reason})") from None
 
 
+def read_table(path: str | Path, what: str) -> pd.DataFrame:
+    """A recorded table from CSV, TDMS (LabVIEW: the first group's channels are the columns) or Parquet.
+
+    Every command that reads a recording reads it here; ``what`` names it in messages.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".csv":
+            return read_csv(path, what)
+        if suffix == ".tdms":
+            from nptdms import TdmsFile
+
+            groups = TdmsFile.read(path).groups()
+            if not groups:
+                raise ParameterError(f"{path}: the TDMS file has no groups")
+            return pd.DataFrame({channel.name: channel[:] for channel in groups[0].channels()})
+        if suffix in (".parquet", ".pq"):
+            return pd.read_parquet(path)
+    except FileNotFoundError:
+        raise ParameterError(f"recording not found: {path}") from None
+    except ParameterError:
+        raise
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as error:
+        raise ParameterError(f"{path}: not a readable {suffix[1:]} file ({error})") from None
+    raise ParameterError(f"{path}: a {what} must be .csv, .tdms or .parquet")
+
+
 def numeric_columns(table: pd.DataFrame, columns, where: str) -> np.ndarray:
     """The ``columns`` of ``table`` as a float array (one column each), or an error naming column and line.
 

@@ -23,9 +23,9 @@ from .actuator.plant import OUTPUTS as PLANT_OUTPUTS
 from .actuator.plant import ActuatorModel, plant_step
 from .control import baselines, hhc
 from .control.hhc import HHCParameters
+from .control.registry import CONTROLLER_NAMES as CONTROLLERS
 from .control.tables import HHCTables
 
-CONTROLLERS = ("hhc", "ffpi", "pid")
 SETTLE_S = 0.2  # the plant runs this long at zero duty before a closed-loop run starts
 
 

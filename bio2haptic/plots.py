@@ -1,16 +1,18 @@
-"""Figures. Matplotlib with the non-interactive Agg backend; callers make the writes atomic."""
+"""Figures, drawn on standalone matplotlib figures; callers make the writes atomic.
+
+No pyplot: a figure here never touches the caller's backend or pyplot's global state, so the
+package can be used inside a notebook or a GUI without switching their backend.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
-import numpy as np  # noqa: E402
-
-from kernel.validation import ParameterError  # noqa: E402
+from kernel.validation import ParameterError
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # a figure's format follows its file name
 
@@ -34,6 +36,17 @@ def check_figure_path(path: str | Path) -> Path:
     return path
 
 
+def new_figure(rows: int = 1, columns: int = 1, *, figsize, **subplots):
+    """A standalone figure (constrained layout) and its axes, as ``pyplot.subplots`` returns them."""
+    figure = Figure(figsize=figsize, layout="constrained")
+    return figure, figure.subplots(rows, columns, **subplots)
+
+
+def line_colours(count: int):
+    """``count`` colours along viridis (its yellow end left out: too pale on white)."""
+    return colormaps["viridis"](np.linspace(0.0, 0.85, count))
+
+
 def _shade_phases(axis, t, phase) -> list:
     """Shade the phases of a case along its time axis; returns legend handles."""
     handles, seen = [], set()
@@ -55,8 +68,8 @@ def _shade_phases(axis, t, phase) -> list:
 def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     """Tissue signal; torque reference vs rendered torque with the JND band; error; phases shaded."""
     jnd = next((c.values.get("jnd") for c in checks if "jnd" in c.values), None) or 0.127
-    figure, (top, middle, bottom) = plt.subplots(3, 1, figsize=(8.0, 7.6), sharex=True, constrained_layout=True,
-                                                 gridspec_kw={"height_ratios": [1.0, 1.4, 0.8]})
+    figure, (top, middle, bottom) = new_figure(3, 1, figsize=(8.0, 7.6), sharex=True,
+                                               gridspec_kw={"height_ratios": [1.0, 1.4, 0.8]})
     t = reference.t_s
     force_axis = top
     if tissue.pressure_Pa is not None:
@@ -90,18 +103,13 @@ def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     bottom.grid(alpha=0.3)
     verdict = ", ".join(f"{c.name.replace('feature: ', '')}: {c.status}" for c in checks)
     bottom.set_title(verdict, fontsize=7)
-    try:
-        figure.savefig(path, dpi=120, format="png")
-    finally:
-        plt.close(figure)
+    figure.savefig(path, dpi=120, format="png")
 
 
 def family_figure(path: Path, renderings, check) -> None:
     """References and rendered torques of several cases, and their plateaus against one JND."""
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10.0, 4.0), constrained_layout=True,
-                                         gridspec_kw={"width_ratios": [2.2, 1.0]})
-    colours = plt.cm.viridis(np.linspace(0.0, 0.85, len(renderings)))
-    for rendering, colour in zip(renderings, colours):
+    figure, (left, right) = new_figure(1, 2, figsize=(10.0, 4.0), gridspec_kw={"width_ratios": [2.2, 1.0]})
+    for rendering, colour in zip(renderings, line_colours(len(renderings))):
         run = rendering.closed_loop
         left.plot(run.t_s, run.T_ref_Nmm, color=colour, lw=1.2, label=f"{rendering.case.name} reference")
         left.plot(run.t_s, run.T_Nmm, color=colour, lw=0.7, alpha=0.6)
@@ -117,16 +125,13 @@ def family_figure(path: Path, renderings, check) -> None:
     right.set_ylabel("plateau torque [N·mm] ± 1 JND")
     right.set_title(f"discriminability: {check.status}", fontsize=9)
     right.grid(alpha=0.3)
-    try:
-        figure.savefig(path, dpi=120, format="png")
-    finally:
-        plt.close(figure)
+    figure.savefig(path, dpi=120, format="png")
 
 
 def identification_figure(path: Path, sweeps, tables) -> None:
     """Branches of each sweep with the backbone, and the compensation curves h_j(α)."""
-    figure, (left, right) = plt.subplots(1, 2, figsize=(9.0, 3.8), constrained_layout=True)
-    for sweep, color in zip(sweeps, plt.cm.viridis(np.linspace(0.0, 0.85, len(sweeps)))):
+    figure, (left, right) = new_figure(1, 2, figsize=(9.0, 3.8))
+    for sweep, color in zip(sweeps, line_colours(len(sweeps))):
         left.plot(sweep.alpha, sweep.rising_Nmm, color=color, lw=1.2, label=f"{sweep.frequency_Hz:g} Hz rising")
         left.plot(sweep.alpha, sweep.falling_Nmm, color=color, lw=1.2, ls="--", label=f"{sweep.frequency_Hz:g} Hz falling")
     left.plot(tables.backbone_alpha, tables.backbone_torque_Nmm, color="k", lw=2.0, label="backbone")
@@ -142,15 +147,12 @@ def identification_figure(path: Path, sweeps, tables) -> None:
     right.set_title("branch/rate compensation curves", fontsize=10)
     right.legend(fontsize=7)
     right.grid(alpha=0.3)
-    try:
-        figure.savefig(path, dpi=130, format=check_figure_path(path).suffix.lower().lstrip("."))
-    finally:
-        plt.close(figure)
+    figure.savefig(path, dpi=130, format=check_figure_path(path).suffix.lower().lstrip("."))
 
 
 def pwm_study_figure(path: Path, loops) -> None:
     """Loops per carrier frequency (as the seed paper's Fig. 4(a)) and their metrics."""
-    figure, axes = plt.subplots(1, len(loops) + 1, figsize=(3.0 * (len(loops) + 1), 3.2), constrained_layout=True)
+    figure, axes = new_figure(1, len(loops) + 1, figsize=(3.0 * (len(loops) + 1), 3.2))
     for axis, loop in zip(axes, loops):
         axis.plot(loop.alpha, loop.torque_Nmm, lw=0.6, color="tab:blue")
         axis.set_title(f"{loop.pwm_frequency_Hz:g} Hz carrier", fontsize=9)
@@ -165,7 +167,4 @@ def pwm_study_figure(path: Path, loops) -> None:
     metrics_axis.set_title("loop metrics", fontsize=9)
     metrics_axis.legend(fontsize=7)
     metrics_axis.grid(alpha=0.3, which="both")
-    try:
-        figure.savefig(path, dpi=110, format="png")
-    finally:
-        plt.close(figure)
+    figure.savefig(path, dpi=110, format="png")

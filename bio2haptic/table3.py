@@ -22,7 +22,6 @@ from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_paramete
 
 from . import metrics
 from .actuator.plant import ActuatorModel
-from .control.baselines import PIDGains
 from .control.hhc import HHCParameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller

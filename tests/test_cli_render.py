@@ -134,10 +134,11 @@ def test_render_takes_another_actuator_parameter_set_and_says_which(tmp_path, ca
     from bio2haptic import pipeline
     from bio2haptic.cases import load_case
     from bio2haptic.cli import main
+    from bio2haptic.knob import load_knob
 
     case = load_case("needle_fast")
-    nominal = pipeline.compute_case(case)
-    calibrated = pipeline.compute_case(case, actuator="mrf_knob_calibrated")
+    nominal = pipeline.render(case, load_knob("mrf_knob"))
+    calibrated = pipeline.render(case, load_knob("mrf_knob_calibrated"))
     assert nominal.report["actuator"]["parameter_set"] == "mrf_knob"
     assert calibrated.report["actuator"]["parameter_set"] == "mrf_knob_calibrated"
     assert "shaft_ripple" in calibrated.report["actuator"]["mechanisms"]
@@ -148,3 +149,30 @@ def test_render_takes_another_actuator_parameter_set_and_says_which(tmp_path, ca
     assert main(["render", "needle_fast", "--actuator", "no_such_set", "--out", str(tmp_path / "x")]) == 2
     assert "unknown actuator parameter set 'no_such_set'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_render_and_rig_sim_take_a_lab_actuator_file(tmp_path, capsys):
+    """A lab's own actuator parameter file (here a copy of the built-in knob) for render and rig-sim."""
+    import json
+    import os
+    import socket
+
+    from bio2haptic.actuator.parameters import ACTUATOR_SETS
+    from bio2haptic.cli import main
+
+    lab = tmp_path / "lab_knob.toml"
+    lab.write_text(ACTUATOR_SETS.resolve("mrf_knob").read_text(encoding="utf-8"), encoding="utf-8")
+    assert main(["render", "needle_fast", "--actuator", str(lab), "--out", str(tmp_path / "r")]) == 0
+    report = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert report["actuator"]["parameter_set"] == str(lab) and report["actuator"]["file"] == str(lab)
+    assert f"({lab})" in capsys.readouterr().out
+
+    key = tmp_path / "key"
+    key.write_bytes(os.urandom(32))
+    key.chmod(0o600)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    assert main(["rig-sim", "--key-file", str(key), "--listen", f"127.0.0.1:{port}", "--duration-s", "0.2",
+                 "--actuator", str(lab)]) == 0
+    assert f"on {lab}" in capsys.readouterr().out

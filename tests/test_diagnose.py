@@ -11,7 +11,7 @@ import pytest
 from bio2haptic.actuator.damper import damper_force
 from bio2haptic.cases import load_case
 from bio2haptic.cli import main
-from bio2haptic.diagnose.blind import cases, run_case, score
+from bio2haptic.benchmarks.blind import cases, run_case, score
 from bio2haptic.diagnose.engine import diagnose
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.report import report_dict
@@ -51,7 +51,7 @@ def test_hidden_hysteresis_is_named_located_and_refitted(hysteretic):
     assert d.improved.rmse_holdout < 0.3 * d.baseline.rmse_holdout
     assert d.improved.values["preyield_displacement_m"] == pytest.approx(0.5e-3, rel=0.1)
     # the mismatch sits where the velocity reverses: the pre-yield regime
-    assert d.mismatch and all("low speed" in w["regime"] or "pre-yield" in w["regime"] for w in d.mismatch[:3])
+    assert d.mismatch and all("low speed" in w.regime or "pre-yield" in w.regime for w in d.mismatch[:3])
 
 
 def test_report_follows_the_documented_schema(hysteretic):

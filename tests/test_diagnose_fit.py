@@ -86,7 +86,7 @@ def test_needle_base_nests_the_forms_without_viscous_branches_and_with_a_fixed_r
     assert free["rupture_speed_exponent"].low == 0.0 and free["contact_linear_share"].low == 0.0
     values = {"rupture_force_N": 0.18, "puncture_depth_m": 4e-3, "contact_linear_share": 1.0,
               "maxwell_stiffness_N_m2": 0.0, "rupture_speed_exponent": 0.0, "friction_N_m": 7.0}
-    tissue = subject.tissue(values)
+    tissue = subject.parameters_with(values)
     membrane = tissue.layers[0]
     assert membrane.stiffness_a1_N_m == pytest.approx(0.18 / 4e-3) and membrane.stiffness_a2_N_m2 == 0.0
     assert membrane.maxwell_stiffness_N_m2 == 0.0 and tissue.rupture_speed_exponent == 0.0

@@ -44,7 +44,7 @@ def test_okamura_form_with_brain_like_magnitudes_is_reached_by_the_nominal_refit
     assert reasons == [], reasons
     assert fit.prediction.max() == pytest.approx(table.F_N.max(), rel=0.15)
     # the friction per length where most of the shaft is (the set's deepest layer)
-    assert subject.tissue(fit.values).layers[-1].friction_N_m == pytest.approx(7.0, rel=0.3)
+    assert subject.parameters_with(fit.values).layers[-1].friction_N_m == pytest.approx(7.0, rel=0.3)
     clean = generator.force(BRAIN_LIKE, *generator.motion(BRAIN_LIKE))
     t = table.t_s.to_numpy()  # the puncture where the recording has it (the onset alone is weakly identified)
     assert t[np.argmax(fit.prediction)] == pytest.approx(t[np.argmax(clean)], abs=0.25)

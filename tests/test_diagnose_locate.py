@@ -30,7 +30,7 @@ def test_a_hidden_bump_is_located():
     residual = ar1_noise(t.size, 0.5, 5.0, seed=2) + np.where((t >= 300) & (t < 400), 12.0, 0.0)
     phase = np.where(t < 600, "infusion", "relaxation")
     windows = mismatch_windows(t, residual, phase=phase)
-    assert windows and iou((windows[0]["t_start_s"], windows[0]["t_end_s"]), (300.0, 400.0)) >= 0.5
+    assert windows and iou((windows[0].t_start_s, windows[0].t_end_s), (300.0, 400.0)) >= 0.5
     assert windows[0]["phase"] == "infusion"
     assert windows[0]["share_of_error"] > 0.3  # 10 % of the time carries far more than 10 % of the error
 
@@ -44,7 +44,7 @@ def test_a_weak_bump_is_located_over_its_extent_not_just_its_peak():
     overlaps = []
     for seed in range(10):
         windows = mismatch_windows(t, ar1_noise(t.size, 0.5, 5.0, seed) + bump)
-        overlaps.append(iou((windows[0]["t_start_s"], windows[0]["t_end_s"]), support) if windows else 0.0)
+        overlaps.append(iou((windows[0].t_start_s, windows[0].t_end_s), support) if windows else 0.0)
     assert np.median(overlaps) >= 0.5
 
 

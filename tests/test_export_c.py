@@ -6,7 +6,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.control import hhc
 from bio2haptic.control.export_c import export_c
 from kernel.ops import PythonMath
@@ -16,7 +16,7 @@ COMPILER = shutil.which("cc") or shutil.which("gcc")
 
 @pytest.mark.skipif(COMPILER is None, reason="no C compiler on this machine")
 def test_exported_c_matches_python_to_1e_9(tmp_path):
-    plant, parameters, tables = pipeline.knob()
+    plant, parameters, tables = load_knob()
     files = export_c(parameters, tables, tmp_path)
     assert {path.name for path in files} == {"hhc_core.c", "hhc.h", "hhc.c", "example_main.c"}
     core = (tmp_path / "hhc_core.c").read_text()

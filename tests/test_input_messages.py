@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.actuator.plant import ActuatorModel
 from bio2haptic.cli import main
 from bio2haptic.reference import Scaling, make_reference
@@ -21,7 +21,7 @@ def one_error_line(capsys) -> str:
 
 @pytest.fixture(scope="module")
 def sweep_table():
-    model = pipeline.knob()[0]
+    model = load_knob().plant
     t = np.arange(0.0, 30.0, 1e-3)
     alpha = 0.5 - 0.5 * np.cos(2 * np.pi * 0.1 * t)
     return pd.DataFrame({"t_s": t, "alpha": alpha, "T_Nmm": model.simulate(alpha, seed=1).T_Nmm})
@@ -91,7 +91,7 @@ def test_a_sweep_in_newton_metres_is_named_as_such(tmp_path, capsys, sweep_table
 
 
 def test_tables_in_newton_metres_are_named_as_such(tmp_path, capsys):
-    tables = pipeline.knob()[2]
+    tables = load_knob().tables
     text = tables.to_toml()
     torque = "torque_Nmm = [" + ", ".join(f"{value / 1000:.6g}" for value in tables.backbone_torque_Nmm) + "]"
     start = text.index("torque_Nmm = [")

@@ -127,13 +127,13 @@ def test_pwm_study_and_export_c_leave_nothing_when_a_write_fails(tmp_path, monke
 
 def test_an_empty_or_single_family_is_refused(tmp_path):
     with pytest.raises(ParameterError, match="at least two cases, got 0"):
-        pipeline.render_family([], tmp_path / "family")
+        pipeline.render_family([])
     with pytest.raises(ParameterError, match="at least two cases, got 1"):
-        pipeline.render_family([load_case("needle_fast")], tmp_path / "family")
+        pipeline.render_family([load_case("needle_fast")])
     assert everything(tmp_path) == []
 
 
 def test_an_unknown_controller_is_named(tmp_path):
     with pytest.raises(ParameterError, match="controller must be one of hhc, ffpi, pid, got 'bogus'"):
-        pipeline.render_case(load_case("needle_fast"), tmp_path / "out", controller="bogus")
+        pipeline.render(load_case("needle_fast"), controller="bogus")
     assert everything(tmp_path) == []

@@ -37,15 +37,38 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
+from kernel.validation import ParameterError, check_positive, check_range, store_floats
+
 from .permeability import LAWS, PermeabilityLaw
 from .schedules import FlowSchedule, check_flow
-from kernel.validation import ParameterError, check_mechanisms, check_positive, check_range, store_floats
 
-MECHANISMS = ("strain_dependent_permeability", "cavity_compliance", "line_compliance", "backflow",
-              "tissue_viscoelasticity", "sensor_drift")
+CATALOGUE = Catalogue("infusion", [
+    Mechanism("strain_dependent_permeability", "permeability follows the volumetric strain, κ(e) = κ0·f(e) (the "
+              "case's law, exponential by default)", (MechanismParameter("strain_coefficient_M", "-", 0.1, 40.0),),
+              nominal=True, source="Lai & Mow 1980; Holmes & Mow 1990 (docs/infusion-model.md)"),
+    Mechanism("cavity_compliance", "the cavity wall at the tip is elastic: its volume grows with the pressure",
+              nominal=True, source="Lamé thick-walled sphere (docs/infusion-model.md)"),
+    Mechanism("backflow", "the cavity leaks along the cannula track above an opening pressure, "
+              "Q_back = G·softplus(p_a − p_open)",
+              (MechanismParameter("backflow_conductance_m3_Pa_s", "m^3/(Pa s)", 1e-16, 1e-11),
+               MechanismParameter("backflow_opening_Pa", "Pa", 10.0, 3e4)), source="Morrison et al. 1999"),
+    Mechanism("line_compliance", "syringe and tubing compliance feed the tip through the line resistance; "
+              "the sensor reads the line pressure",
+              (MechanismParameter("line_compliance_m3_Pa", "m^3/Pa", 1e-15, 1e-10),
+               MechanismParameter("line_resistance_Pa_s_m3", "Pa s/m^3", 1e8, 1e14)), source="Poiseuille R = 8μL/(πr⁴)"),
+    Mechanism("tissue_viscoelasticity", "the tissue around the cavity creeps (a Kelvin–Voigt element): "
+              "minute-scale relaxation",
+              (MechanismParameter("viscoelastic_fraction", "-", 0.05, 20.0),
+               MechanismParameter("viscoelastic_time_s", "s", 2.0, 3000.0)),
+              source="Cheng & Bilston 2007; Budday et al. 2017"),
+    Mechanism("sensor_drift", "the pressure sensor reads p + offset + drift·t",
+              (MechanismParameter("sensor_drift_Pa_s", "Pa/s", -5.0, 5.0, log=False),)),
+])
+MECHANISMS = CATALOGUE.names
 MAX_DEFAULT_SAMPLES = 100_001
 # The nominal model; the others are options a case or a diagnosis switches on.
-DEFAULT_MECHANISMS = frozenset({"strain_dependent_permeability", "cavity_compliance"})
+DEFAULT_MECHANISMS = CATALOGUE.nominal
 BACKFLOW_SMOOTHING_PA = 50.0  # width of the softplus that opens the cannula track
 
 _PERMEABILITY_HINT = (
@@ -237,7 +260,7 @@ class InfusionModel:
     _conductance_m3_s_Pa: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        mechanisms = check_mechanisms(self.mechanisms, MECHANISMS, "infusion")
+        mechanisms = CATALOGUE.check(self.mechanisms)
         if isinstance(self.n_cells, bool) or not isinstance(self.n_cells, int) or not 4 <= self.n_cells <= 20000:
             raise ParameterError(f"radial grid cells must be an integer in [4, 20000], got {self.n_cells!r}")
         check_range("grid stretching beta", self.stretching, "-", 0.0, 30.0, low_inclusive=True)

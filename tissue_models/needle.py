@@ -36,17 +36,39 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.ops import CasadiMath, NumpyMath, PythonMath, RolledStep
 from kernel.parameters import ParameterSet, check_keys, parse_meta, parse_values, table
+from kernel.validation import ParameterError, check_increasing, check_positive, check_range, store_floats
 
 from .parameter_sets import read_toml
-from kernel.validation import (ParameterError, check_increasing, check_mechanisms, check_positive, check_range,
-                         store_floats)
 
-MECHANISMS = ("contact_viscoelasticity", "rate_dependent_rupture", "velocity_dependent_friction", "tissue_relaxation",
-              "extra_membrane", "sensor_drift")
-# The nominal model; extra_membrane and sensor_drift are options a case or a diagnosis switches on.
-DEFAULT_MECHANISMS = frozenset(MECHANISMS[:4])
+# The first two are the base every needle recording shows (a diagnosis refits them, never proposes
+# them); the diagnosis library follows in the order it tries them.
+CATALOGUE = Catalogue("needle", [
+    Mechanism("contact_viscoelasticity", "the Maxwell branch of the contact force (deflection-scaled)",
+              nominal=True, diagnosable=False, source="Mahvash & Dupont 2010"),
+    Mechanism("rate_dependent_rupture", "the rupture force falls with the insertion speed, F_r ∝ v^(−n)",
+              nominal=True, diagnosable=False, source="Mahvash & Dupont 2010"),
+    Mechanism("tissue_relaxation", "Prony relaxation of the force during holds (off: the force is held)",
+              (MechanismParameter("relaxation_g1", "-", 0.02, 0.6, log=False),
+               MechanismParameter("relaxation_tau1_s", "s", 0.05, 5.0),
+               MechanismParameter("relaxation_g2", "-", 0.02, 0.38, log=False),
+               MechanismParameter("relaxation_tau2_s", "s", 5.0, 300.0)),
+              nominal=True, source="Miller & Chinzei 1997 (docs/needle-model.md)"),
+    Mechanism("velocity_dependent_friction", "the b·|v| term of the Karnopp slip level",
+              (MechanismParameter("viscous_friction_N_s_m2", "N s/m^2", 1.0, 1e5),),
+              nominal=True, source="Karnopp 1985; Okamura et al. 2004"),
+    Mechanism("extra_membrane", "a membrane inside the tissue at extra_membrane_depth_m (a vessel or ventricle "
+              "wall) with its own rupture force and stiffness",
+              (MechanismParameter("extra_membrane_depth_m", "m", 1e-4, 0.3, log=False),
+               MechanismParameter("extra_membrane_rupture_force_N", "N", 0.002, 0.5),
+               MechanismParameter("extra_membrane_stiffness_a2_N_m2", "N/m^2", 100.0, 1e5))),
+    Mechanism("sensor_drift", "the force sensor reads F + sensor_offset_N + sensor_drift_N_s·t",
+              (MechanismParameter("sensor_drift_N_s", "N/s", -0.01, 0.01, log=False),)),
+])
+MECHANISMS = CATALOGUE.names
+DEFAULT_MECHANISMS = CATALOGUE.nominal
 MEMBRANE_THICKNESS_M = 0.1e-3  # of an extra membrane; the layer it sits in continues below it
 PHASES = ("approach", "contact", "puncture", "insertion", "hold", "retraction")
 APPROACH, CONTACT, PUNCTURE, INSERTION, HOLD, RETRACTION = range(len(PHASES))
@@ -553,7 +575,7 @@ class NeedleModel:
     mechanisms: frozenset = DEFAULT_MECHANISMS
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mechanisms", check_mechanisms(self.mechanisms, MECHANISMS, "needle"))
+        object.__setattr__(self, "mechanisms", CATALOGUE.check(self.mechanisms))
 
     @cached_property
     def tissue(self) -> NeedleParameters:

@@ -30,9 +30,24 @@ import numpy as np
 from scipy.signal import lfilter
 
 from kernel.parameters import ParameterSet, load_parameter_file
-from kernel.validation import ParameterError, check_mechanisms, check_range, store_floats
+from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
+from kernel.validation import ParameterError, check_range, store_floats
 
-MECHANISMS = ("hysteresis", "field_lag", "magnetic_saturation", "speed_dependent_viscous", "sensor_delay")
+CATALOGUE = Catalogue("damper", [
+    Mechanism("hysteresis", "pre-yield hysteresis: a Dahl variable builds the yield force up over x_y after each "
+              "reversal", (MechanismParameter("preyield_displacement_m", "m", 1e-6, 1e-2),),
+              source="Dahl 1976; Ikhouane & Dyke 2007"),
+    Mechanism("field_lag", "the field follows the command through a first-order lag τ_f",
+              (MechanismParameter("field_time_s", "s", 1e-4, 1.0),), source="Spencer et al. 1997"),
+    Mechanism("magnetic_saturation", "the yield force saturates, k·u → F_sat·tanh(k·u/F_sat)",
+              (MechanismParameter("saturation_force_N", "N", 10.0, 1e5),)),
+    Mechanism("speed_dependent_viscous", "post-yield shear thinning, c0·v → c0·v_r·sgn(v)·(|v|/v_r)^n",
+              (MechanismParameter("flow_index", "-", 0.1, 1.8, log=False),),
+              source="Herschel–Bulkley; Wang & Gordaninejad 1999"),
+    Mechanism("sensor_delay", "the force is read τ_d late",
+              (MechanismParameter("sensor_delay_s", "s", 0.0, 0.05, log=False),)),
+])
+MECHANISMS = CATALOGUE.names
 PARAMETERS = Path(__file__).with_name("parameters") / "mr_damper.toml"
 
 
@@ -66,7 +81,7 @@ def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[Damper
     return load_parameter_file(path, DamperParameters)
 
 
-def _first_order_lag(t_s: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
+def first_order_lag(t_s: np.ndarray, u: np.ndarray, tau_s: float) -> np.ndarray:
     """Exact zero-order-hold response of τ·dy/dt = u − y, starting at y = u(0)."""
     steps = np.diff(t_s)
     if np.ptp(steps) <= 1e-9 * steps.mean():  # even sampling: one linear filter
@@ -99,10 +114,10 @@ def _dahl(x_m: np.ndarray, v_m_s: np.ndarray, preyield_m: float) -> np.ndarray:
 
 def damper_force(p: DamperParameters, mechanisms, t_s, command, x_m, v_m_s) -> np.ndarray:
     """Force [N] for the command, displacement and velocity histories (one value per sample)."""
-    mechanisms = check_mechanisms(mechanisms, MECHANISMS, "damper")
+    mechanisms = CATALOGUE.check(mechanisms)
     t, u, x, v = (np.asarray(a, dtype=float) for a in (t_s, command, x_m, v_m_s))
     if "field_lag" in mechanisms:
-        u = _first_order_lag(t, u, p.field_time_s)
+        u = first_order_lag(t, u, p.field_time_s)
     field_force = p.yield_force_per_command_N * u
     if "magnetic_saturation" in mechanisms:
         field_force = p.saturation_force_N * np.tanh(field_force / p.saturation_force_N)

@@ -31,18 +31,54 @@ import casadi as ca
 import numpy as np
 
 from kernel.ops import CasadiMath, PythonMath, RolledStep
-from kernel.validation import ParameterError, check_finite, check_mechanisms, check_range
+from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
+from kernel.validation import ParameterError, check_finite, check_range
 
 from .parameters import ActuatorParameters, load_actuator_mechanisms, load_actuator_parameters
 
-MECHANISMS = ("field_lag", "hysteresis", "magnetic_saturation", "fluid_lag", "thermal_drift",
-              "speed_dependent_viscous", "sensor_dynamics", "sensor_delay", "rate_dependent_hysteresis",
-              "shaft_ripple", "drive_speed_ripple", "driver_dead_time", "duty_quantisation")
-# The first seven make the knob model; the rest are options (a case, a diagnosis or a calibrated
+# The knob model is the nominal ones; the others are options (a case, a diagnosis or a calibrated
 # parameter set's [mechanisms] table switches them on). The last four are the test rig's: torque ripple
 # locked to the shaft angle, the drive motor's speed ripple, the H-bridge's dead time and the duty's
-# resolution (docs/actuator-model.md, "Closed-loop calibration").
-DEFAULT_MECHANISMS = frozenset(MECHANISMS[:7])
+# resolution (docs/actuator-model.md, "Closed-loop calibration"). The diagnosis library comes first,
+# in the order a diagnosis tries it.
+_HYSTERESIS = (MechanismParameter("hysteresis_share", "-", 0.02, 0.9, log=False),
+               MechanismParameter("hysteresis_threshold_A", "A", 0.005, 0.3))
+CATALOGUE = Catalogue("actuator", [
+    Mechanism("hysteresis", "Prandtl–Ishlinskii play operators between coil current and field", _HYSTERESIS,
+              nominal=True, source="Prandtl–Ishlinskii (Brokate & Sprekels 1996)"),
+    Mechanism("rate_dependent_hysteresis", "every play threshold widens with |di_m/dt|; implies the play operators",
+              (*_HYSTERESIS, MechanismParameter("hysteresis_rate_time_s", "s", 1e-3, 1.0)),
+              source="Al Janaideh, Rakheja & Su 2009"),
+    Mechanism("field_lag", "eddy currents: the magnetising current lags the coil current, τ_e di_m/dt = i − i_m",
+              (MechanismParameter("eddy_time_s", "s", 2e-4, 0.3),), nominal=True, source="τ = μ0μrσℓ²/π²"),
+    Mechanism("thermal_drift", "coil resistance and fluid viscosity follow a two-node thermal model",
+              (MechanismParameter("coil_heat_capacity_J_K", "J/K", 3.0, 3000.0),
+               MechanismParameter("coil_to_housing_K_W", "K/W", 0.1, 20.0)), nominal=True,
+              source="IEC 60028 (copper); Kubík et al. 2022"),
+    Mechanism("sensor_delay", "the torque reading arrives sensor_delay_s late",
+              (MechanismParameter("sensor_delay_s", "s", 0.0, 0.05, log=False),),
+              source="NI 9229/9239 operating instructions (delta-sigma filter delay)"),
+    Mechanism("speed_dependent_viscous", "the fluid's viscous torque N·π·μ(T)·ω·(r_o⁴ − r_i⁴)/(2h)",
+              (MechanismParameter("fluid_viscosity_40C_Pa_s", "Pa s", 0.005, 5.0),), nominal=True,
+              source="Kubík et al. 2022 (MRHCCS4)"),
+    Mechanism("magnetic_saturation", "the gap field saturates, B = B_s·tanh(N·y/Θ_s)",
+              (MechanismParameter("saturation_ampere_turns", "A-turns", 100.0, 2000.0),), nominal=True,
+              source="seed paper (turns)"),
+    Mechanism("fluid_lag", "the yield torque follows the field through a first-order lag τ_f", nominal=True,
+              diagnosable=False, source="Kubík et al. 2022"),
+    Mechanism("sensor_dynamics", "the torque sensor's first-order bandwidth", nominal=True, diagnosable=False,
+              source="DYN-200 class (assumed)"),
+    Mechanism("shaft_ripple", "disk run-out modulates the yield torque once per revolution; an eccentric seal adds "
+              "an angle-locked ripple", diagnosable=False, source="rig; identified"),
+    Mechanism("drive_speed_ripple", "the drive motor's speed loop: once-per-revolution speed ripple",
+              diagnosable=False, source="rig; 5 % assumed"),
+    Mechanism("driver_dead_time", "every PWM period loses the H-bridge's dead time", diagnosable=False,
+              source="Cytron MDD10A class"),
+    Mechanism("duty_quantisation", "the PWM counter's duty resolution, α ← q·round(α/q)", diagnosable=False,
+              source="seed paper: 40 MHz FPGA clock, 10 kHz carrier"),
+])
+MECHANISMS = CATALOGUE.names
+DEFAULT_MECHANISMS = CATALOGUE.nominal
 PLAYS = 8  # play operators of the Prandtl–Ishlinskii model, thresholds r_max·k/8
 SWITCHING_BELOW_HZ = 5000.0  # carriers below this are simulated switch by switch
 SUBSTEPS_PER_CARRIER_PERIOD = 32
@@ -231,7 +267,7 @@ class ActuatorModel:
                                  f"got {type(self.parameters).__name__}")
         check_range("PWM carrier frequency", self.pwm_frequency_Hz, "Hz", MIN_PWM_HZ, MAX_PWM_HZ)
         check_range("control period dt", self.dt_s, "s", 1e-5, 0.1)
-        object.__setattr__(self, "mechanisms", check_mechanisms(self.mechanisms, MECHANISMS, "actuator"))
+        object.__setattr__(self, "mechanisms", CATALOGUE.check(self.mechanisms))
 
     @property
     def drive(self) -> DriveConfig:

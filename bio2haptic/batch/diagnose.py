@@ -33,7 +33,7 @@ import pandas as pd
 
 from bio2haptic import atomic, interrupts
 from bio2haptic.cases import load_case
-from bio2haptic.diagnose.recording import KINDS
+from bio2haptic.kinds import KINDS
 from kernel.validation import ParameterError
 
 from .cluster import Progress, worker_count
@@ -128,7 +128,7 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
         ``error`` (one line) or None, ``seconds`` [s].
     """
     from bio2haptic.diagnose.report import report_dict, run_diagnosis
-    from bio2haptic.pipeline import case_parameters
+    from bio2haptic.tissue import case_parameters
     from bio2haptic.provenance import provenance
 
     started = time.perf_counter()

@@ -186,7 +186,7 @@ def case_at(case: Case, point: dict) -> Case:
 
 def check_ends(case: Case, axes: list[Axis]) -> None:
     """Refuse now a range whose ends the model refuses (each end with the other parameters as in the case)."""
-    from bio2haptic.pipeline import case_parameters
+    from bio2haptic.tissue import case_parameters
     from tissue_models.needle import NeedleMotion
     from tissue_models.schedules import FlowSchedule
 
@@ -213,17 +213,19 @@ def evaluate(case: Case, point: dict, *, render: bool = False, controller: str |
              seed: int = 0, actuator: str = "mrf_knob") -> dict:
     """One point of a sweep (a worker's task): the row of the table, or its error."""
     from bio2haptic import perception, pipeline
+    from bio2haptic.knob import check_controller, load_knob
+    from bio2haptic.tissue import plateau_Nmm
 
     started = time.perf_counter()
     row = {name: float(value) for name, value in point.items()}
     try:
         with contextlib.redirect_stderr(text_io.StringIO()):
             moved = case_at(case, point)
-            chosen = pipeline.check_controller(controller or moved.controller)
-            tissue, reference, checks = pipeline.prepare_reference(moved, chosen, actuator=actuator)
+            chosen = check_controller(controller or moved.controller)
+            tissue, reference, checks = pipeline.prepare_reference(moved, chosen, load_knob(actuator))
             rmse = math.nan
             if render:
-                loop, _ = pipeline.closed_loop(chosen, actuator)
+                loop, _ = load_knob(actuator).closed_loop(chosen)
                 run = loop.simulate(reference.torque_Nmm, seed=seed, engine="compiled")
                 checks.append(perception.fidelity_check(run.T_ref_Nmm, run.T_Nmm, perception.Thresholds()))
                 rmse = float(np.sqrt(np.mean((run.T_Nmm - run.T_ref_Nmm) ** 2)))
@@ -231,7 +233,7 @@ def evaluate(case: Case, point: dict, *, render: bool = False, controller: str |
         message = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
         row.update(error=message or type(error).__name__, seconds=time.perf_counter() - started)
         return row
-    row.update(peak_Nmm=float(np.max(reference.torque_Nmm)), plateau_Nmm=pipeline.plateau_Nmm(tissue, reference))
+    row.update(peak_Nmm=float(np.max(reference.torque_Nmm)), plateau_Nmm=plateau_Nmm(tissue, reference))
     row.update({_column(check.name): check.status for check in checks})
     row["verdict"] = perception.overall(checks)
     if render:
@@ -268,7 +270,7 @@ def run_sweep(case: Case, axes: list[Axis], out: str | Path, *, client, samples:
     """
     from dask.distributed import as_completed
 
-    from bio2haptic.pipeline import case_parameters
+    from bio2haptic.tissue import case_parameters
     from bio2haptic.provenance import provenance
 
     out = Path(out)
@@ -322,11 +324,11 @@ def _edges(axis: Axis) -> np.ndarray:
 
 def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], *, gridded: bool) -> None:
     """Plateau (and peak) torque against the parameter: a line for one, a heatmap for two, panels for more."""
-    from bio2haptic.plots import plt
+    from bio2haptic.plots import new_figure
 
     ok = table[table["error"].isna()] if "plateau_Nmm" in table else table.iloc[0:0]
     if len(axes) == 2 and gridded:
-        figure, axis = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
+        figure, axis = new_figure(figsize=(6.4, 5.0))
         x, y = axes
         grid = ok.pivot_table(index=y.name, columns=x.name, values="plateau_Nmm")
         grid = grid.reindex(index=y.values(), columns=x.values())
@@ -335,15 +337,14 @@ def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], 
         _label_plane(axis, x, y)
         panels = [axis]
     elif len(axes) == 2:
-        figure, axis = plt.subplots(figsize=(6.4, 5.0), constrained_layout=True)
+        figure, axis = new_figure(figsize=(6.4, 5.0))
         x, y = axes
         points = axis.scatter(ok[x.name], ok[y.name], c=ok["plateau_Nmm"], cmap="viridis", s=25)
         figure.colorbar(points, ax=axis, label="plateau torque [N·mm]")
         _label_plane(axis, x, y)
         panels = [axis]
     else:
-        figure, panels = plt.subplots(1, len(axes), figsize=(5.4 * len(axes), 4.0), constrained_layout=True,
-                                      squeeze=False, sharey=True)
+        figure, panels = new_figure(1, len(axes), figsize=(5.4 * len(axes), 4.0), squeeze=False, sharey=True)
         panels = list(panels[0])
         for axis, swept in zip(panels, axes):
             ordered = ok.sort_values(swept.name)
@@ -360,7 +361,4 @@ def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], 
         panels[0].set_ylabel("torque [N·mm]")
         panels[0].legend(fontsize=8)
     panels[0].set_title(f"sweep of {case.name}: {len(ok)} of {len(table)} points", fontsize=10)
-    try:
-        figure.savefig(path, dpi=120, format="png")
-    finally:
-        plt.close(figure)
+    figure.savefig(path, dpi=120, format="png")

@@ -16,6 +16,7 @@ from kernel.ops import piecewise_linear
 from kernel.validation import ParameterError, check_positive, check_range
 
 from .hhc import HHCParameters, low_pass
+from .registry import CONTROLLERS
 from .safety import clean_input, pi_integral, saturate
 from .tables import HHCTables
 
@@ -77,5 +78,5 @@ def pid_step(state, inputs, p: HHCParameters, gains: PIDGains, tables: HHCTables
 
 
 def check_tables_needed(name: str, tables: HHCTables | None) -> None:
-    if name in ("hhc", "ffpi") and tables is None:
+    if CONTROLLERS[name].needs_tables and tables is None:
         raise ParameterError(f"controller {name!r} needs identified HHC tables (bio2haptic identify)")

@@ -45,6 +45,7 @@ from kernel.validation import ParameterError
 
 from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording, averaged
+from .results import Candidate, Window
 
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
@@ -78,15 +79,15 @@ class Model:
     gain: float = 1.0
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Diagnosis:
     kind: str
     verdict: str
     baseline: Model
-    candidates: list  # of (Model, evidence, accepted)
+    candidates: list[Candidate]
     improved: Model | None
-    mismatch: list
-    remaining: list  # mismatch windows of the final model
+    mismatch: list[Window]
+    remaining: list[Window]  # mismatch windows of the final model
     explanation: str
     t_s: np.ndarray
     measured: np.ndarray
@@ -386,7 +387,7 @@ def _holdout_windows(problem: Problem, model: Model) -> np.ndarray:
     t = problem.holdout_t_s
     mask = np.zeros(t.size, dtype=bool)
     for item in significant(mismatch_windows(t, model.holdout_residual, window=_window_length(t.size))):
-        mask |= (t >= item["t_start_s"]) & (t <= item["t_end_s"])
+        mask |= (t >= item.t_start_s) & (t <= item.t_end_s)
     return mask
 
 
@@ -403,23 +404,23 @@ def above_noise(model: Model) -> bool:
 
 
 def significant(windows) -> list:
-    return [window for window in windows if window["share_of_error"] >= MIN_SHARE]
+    return [window for window in windows if window.share_of_error >= MIN_SHARE]
 
 
 def _windows(problem: Problem, model: Model, phase, regimes) -> list:
     residual = np.where(problem.recording.usable, problem.measured - model.prediction, np.nan)
     t = problem.recording.table["t_s"].to_numpy()
-    found = mismatch_windows(t, residual, phase=phase, window=_window_length(t.size))
-    for item in found:
-        inside = (t >= item["t_start_s"]) & (t <= item["t_end_s"])
+    labelled = []
+    for item in mismatch_windows(t, residual, phase=phase, window=_window_length(t.size)):
+        inside = (t >= item.t_start_s) & (t <= item.t_end_s)
         words = []
         for labels in regimes.values():
             values, counts = np.unique(labels[inside].astype(str), return_counts=True)
             top = values[np.argmax(counts)] if values.size else ""
             if top:
                 words.append(top)
-        item["regime"] = ", ".join(words)
-    return found
+        labelled.append(item.with_regime(", ".join(words)))
+    return labelled
 
 
 def _moved_far(subject, values: dict) -> bool:
@@ -460,7 +461,7 @@ def _at_bounds(subject, model: Model) -> list:
             for item, end in _bound_ends(subject, model)]
 
 
-def _periodic(problem: Problem, model: Model) -> dict | None:
+def _periodic(problem: Problem, model: Model) -> Window | None:
     """A periodic disturbance: one spectral line, at the same frequency on fitted and held-out data."""
     t = problem.recording.table["t_s"].to_numpy()
     residual = np.where(problem.fit_mask, problem.measured - model.prediction, np.nan)
@@ -468,8 +469,7 @@ def _periodic(problem: Problem, model: Model) -> dict | None:
     held_frequency, p_held, _ = periodic_line(problem.holdout_t_s, model.holdout_residual)
     if p_fit > LINE_P or p_held > LINE_P or abs(held_frequency - frequency) > 0.05 * frequency:
         return None
-    return {"t_start_s": float(t[0]), "t_end_s": float(t[-1]), "phase": "whole recording",
-            "regime": f"periodic at {frequency:.3g} Hz", "share_of_error": share}
+    return Window(float(t[0]), float(t[-1]), "whole recording", share, f"periodic at {frequency:.3g} Hz")
 
 
 def _features(subject, recording: Recording) -> np.ndarray:
@@ -629,26 +629,26 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
-        candidates = [[model, *_clear_win(baseline, model, noise, local)] for model in fitted]
-        accepted = sorted((c for c in candidates if c[2]), key=lambda c: -c[1])
+        candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
+        accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if not accepted:
             break
         # A candidate may win only because its fit found better values of the nominal
         # parameters: refit the nominal model from there; if it improves, it is the new
         # baseline and every candidate is judged against it again.
         say("refitting the nominal model from the best candidate's values")
-        start = {name: value for name, value in accepted[0][0].values.items() if name in nominal_names}
+        start = {name: value for name, value in accepted[0].model.values.items() if name in nominal_names}
         again = problem.fit(nominal, {**baseline.values, **start})
         if again.rmse_fit >= baseline.rmse_fit:
             break
         baseline = again
         mismatch = _windows(problem, baseline, phase, regimes)
-    improved = accepted[0][0] if fitted and accepted else None
+    improved = accepted[0].model if fitted and accepted else None
     if improved is not None and (significant(_windows(problem, improved, phase, regimes)) or above_noise(improved)):
         # forward selection: every other mechanism added to the best single, even one that
         # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
-        for other, _, _ in sorted(candidates, key=lambda c: -c[1])[1:]:
+        for other, _, _ in sorted(candidates, key=lambda c: -c.evidence_nats)[1:]:
             (extra,) = other.mechanisms - nominal
             say(f"trying {sorted(best_single.mechanisms - nominal)[0]} with {extra}")
             pair = problem.fit(best_single.mechanisms | {extra}, {**other.values, **best_single.values},
@@ -658,7 +658,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
             win = _second_wins(baseline, best_single, pair, noise)
-            candidates.append([pair, evidence_nats(baseline, pair, noise), win])
+            candidates.append(Candidate(pair, evidence_nats(baseline, pair, noise), win))
             if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
     final = improved or baseline
@@ -679,8 +679,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, [*recording.warnings, *_at_bounds(subject, baseline)],
                           quality, misfit, suggestion)
-    diagnosis.explanation = explain(diagnosis, subject, nominal, recording.measured)
-    return diagnosis
+    return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 
 def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
@@ -690,8 +689,8 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
              "data."]
     shown = significant(d.mismatch)[:3]
     if shown:
-        where = "; ".join(f"{w['t_start_s']:.4g}-{w['t_end_s']:.4g} s ({w['phase']}, {w['regime']}, "
-                          f"{100 * w['share_of_error']:.0f} % of the error)" for w in shown)
+        where = "; ".join(f"{w.t_start_s:.4g}-{w.t_end_s:.4g} s ({w.phase}, {w.regime}, "
+                          f"{100 * w.share_of_error:.0f} % of the error)" for w in shown)
         parts.append(f"The recording departs from it at {where}.")
     elif d.improved is None:
         parts.append("Its residual stays within the recording's noise.")

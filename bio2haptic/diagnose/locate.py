@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
+from .results import Window
+
 FALSE_ALARM = 0.01  # chance that noise alone raises one window anywhere in the recording
 EXTENT_LEVEL = 0.1  # a found window extends while its moving RMS stays above this one-window noise level
 
@@ -31,7 +33,7 @@ def noise_model(residual: np.ndarray) -> tuple[float, float]:
 
 
 def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, rho: float | None = None,
-                     window: int = 25) -> list[dict]:
+                     window: int = 25) -> list[Window]:
     """Time windows where the residual stands out of its noise, largest share first."""
     t = np.asarray(t_s, dtype=float)
     r = np.asarray(residual, dtype=float)
@@ -68,9 +70,8 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
         if labels is not None and labels.size:
             values, counts_per = np.unique(labels.astype(str), return_counts=True)
             common = str(values[np.argmax(counts_per)])
-        found.append({"t_start_s": float(t[start]), "t_end_s": float(t[end - 1]), "phase": common,
-                      "share_of_error": float(squared[start:end].sum() / total)})
-    return sorted(found, key=lambda item: -item["share_of_error"])
+        found.append(Window(float(t[start]), float(t[end - 1]), common, float(squared[start:end].sum() / total)))
+    return sorted(found, key=lambda item: -item.share_of_error)
 
 
 

@@ -25,16 +25,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bio2haptic.io import numeric_columns, read_csv
+from bio2haptic.io import numeric_columns, read_table
+from bio2haptic.kinds import KINDS, kind_named
 from kernel.validation import ParameterError
 
-KINDS = {
-    "infusion": (("t_s", "Q_m3_s", "p_Pa"), ()),
-    "needle": (("t_s", "z_m", "F_N"), ()),
-    "actuator": (("t_s", "T_Nmm"), (("alpha", "i_A"),)),
-    "damper": (("t_s", "F_N"), (("u_V", "i_A"), ("x_m", "v_m_s"))),
-}
-MEASURED = {"infusion": "p_Pa", "needle": "F_N", "actuator": "T_Nmm", "damper": "F_N"}
 SATURATION_RUN = 10  # samples pinned at the extreme before a stretch counts as saturated
 MAX_MISSING_SHARE = 0.2
 MIN_USABLE_ROWS = 10
@@ -61,38 +55,15 @@ class Recording:
 
     @property
     def measured(self) -> str:
-        return MEASURED[self.kind]
-
-
-def _read_table(path: Path) -> pd.DataFrame:
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".csv":
-            return read_csv(path, "recording")
-        if suffix == ".tdms":
-            from nptdms import TdmsFile
-
-            groups = TdmsFile.read(path).groups()
-            if not groups:
-                raise ParameterError(f"{path}: the TDMS file has no groups")
-            return pd.DataFrame({channel.name: channel[:] for channel in groups[0].channels()})
-        if suffix in (".parquet", ".pq"):
-            return pd.read_parquet(path)
-    except FileNotFoundError:
-        raise ParameterError(f"recording not found: {path}") from None
-    except ParameterError:
-        raise
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as error:
-        raise ParameterError(f"{path}: not a readable {suffix[1:]} file ({error})") from None
-    raise ParameterError(f"{path}: recordings must be .csv, .tdms or .parquet")
+        return KINDS[self.kind].measured
 
 
 def infer_kind(columns) -> str:
-    matches = [kind for kind, (required, alternatives) in KINDS.items()
-               if set(required) <= set(columns) and all(set(group) & set(columns) for group in alternatives)]
+    matches = [kind.name for kind in KINDS.values()
+               if set(kind.required) <= set(columns) and all(set(group) & set(columns) for group in kind.alternatives)]
     if not matches:
         raise ParameterError(f"cannot tell the recording's kind from its columns {list(columns)}; expected "
-                             + "; ".join(f"{kind}: {', '.join(required)}" for kind, (required, _) in KINDS.items()))
+                             + "; ".join(f"{kind.name}: {', '.join(kind.required)}" for kind in KINDS.values()))
     return matches[0]
 
 
@@ -106,9 +77,7 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
     """Validate and clean a recording table of the given (or inferred) kind."""
     where = str(path) if path else "recording"
     kind = kind or infer_kind(table.columns)
-    if kind not in KINDS:
-        raise ParameterError(f"kind must be one of {list(KINDS)}, got {kind!r}")
-    required, alternatives = KINDS[kind]
+    required, alternatives = kind_named(kind).required, KINDS[kind].alternatives
     missing = [column for column in required if column not in table.columns]
     missing += [" or ".join(group) for group in alternatives if not set(group) & set(table.columns)]
     if missing:
@@ -140,7 +109,7 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
             continue  # dampers do reach kilonewtons
         if column in data and suspicious(data[column].to_numpy()):
             warnings.append(message)
-    measured = data[MEASURED[kind]].to_numpy()
+    measured = data[KINDS[kind].measured].to_numpy()
     usable = np.ones(t.size, dtype=bool)
     # A run at the top is a clipped sensor; at the bottom only if it is not the zero of rest.
     extremes = [measured.max()] + ([measured.min()] if measured.min() != 0.0 else [])
@@ -149,11 +118,11 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
             if end - start >= SATURATION_RUN:
                 usable[start:end] = False
                 excluded.append((float(t[start]), float(t[end - 1]),
-                                 f"{MEASURED[kind]} pinned at {extreme:g} for {end - start} samples: saturated sensor"))
-                warnings.append(f"{MEASURED[kind]} saturated at {extreme:g} between {t[start]:g} and "
+                                 f"{KINDS[kind].measured} pinned at {extreme:g} for {end - start} samples: saturated sensor"))
+                warnings.append(f"{KINDS[kind].measured} saturated at {extreme:g} between {t[start]:g} and "
                                 f"{t[end - 1]:g} s: excluded")
     if usable.sum() < MIN_USABLE_ROWS:
-        raise ParameterError(f"{where}: only {int(usable.sum())} of {t.size} rows are usable: {MEASURED[kind]} "
+        raise ParameterError(f"{where}: only {int(usable.sum())} of {t.size} rows are usable: {KINDS[kind].measured} "
                              f"is constant or pinned at its extreme (a saturated sensor) for the rest; at least "
                              f"{MIN_USABLE_ROWS} usable rows are needed")
     return Recording(kind, data, path, usable, excluded, warnings)
@@ -161,7 +130,7 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
 
 def read_recording(path: str | Path, kind: str | None = None) -> Recording:
     path = Path(path)
-    return check_recording(_read_table(path), kind, path)
+    return check_recording(read_table(path, "recording"), kind, path)
 
 
 def averaged(recording: Recording, max_samples: int) -> Recording:

@@ -13,7 +13,7 @@ import numpy as np
 from bio2haptic.cases import load_case
 from bio2haptic import atomic
 from bio2haptic.io import refuse_overwrite
-from bio2haptic.pipeline import case_infusion_parameters, case_parameters
+from bio2haptic.tissue import case_infusion_parameters, case_parameters
 from bio2haptic.plots import check_figure_path
 from bio2haptic.provenance import provenance
 from tissue_models.infusion import DEFAULT_MECHANISMS as INFUSION_NOMINAL
@@ -97,8 +97,7 @@ def report_dict(d: Diagnosis, provenance: dict | None = None) -> dict:
         "kind": d.kind,
         "verdict": d.verdict,
         "nominal_mechanisms": sorted(nominal),
-        "mismatch": [{key: window[key] for key in ("t_start_s", "t_end_s", "phase", "regime", "share_of_error")}
-                     for window in d.mismatch],
+        "mismatch": [window.as_dict() for window in d.mismatch],
         "baseline": {"params": _rounded(d.baseline.values), "offset": d.baseline.offset, "gain": d.baseline.gain,
                      "rmse_fit": d.baseline.rmse_fit, "rmse_holdout": d.baseline.rmse_holdout},
         "fit_quality": d.quality,
@@ -132,11 +131,10 @@ def write_outputs(d: Diagnosis, json_path: Path | None, figure_path: Path | None
 
 def diagnosis_figure(path: Path, d: Diagnosis) -> None:
     """Recording, refitted nominal model and improved model; residuals with the mismatch windows."""
-    from bio2haptic.plots import plt
+    from bio2haptic.plots import new_figure
 
     unit = {"infusion": "p [Pa]", "needle": "F [N]", "actuator": "T [N mm]", "damper": "F [N]"}[d.kind]
-    figure, (top, bottom) = plt.subplots(2, 1, figsize=(9.0, 6.4), sharex=True, constrained_layout=True,
-                                         gridspec_kw={"height_ratios": [2, 1]})
+    figure, (top, bottom) = new_figure(2, 1, figsize=(9.0, 6.4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     top.plot(d.t_s, d.measured, color="0.55", lw=0.8, label="recording")
     top.plot(d.t_s, d.baseline.prediction, color="tab:blue", lw=1.2, label="refitted nominal model")
     bottom.plot(d.t_s, d.measured - d.baseline.prediction, color="tab:blue", lw=0.8, label="nominal residual")
@@ -146,7 +144,7 @@ def diagnosis_figure(path: Path, d: Diagnosis) -> None:
         bottom.plot(d.t_s, d.measured - d.improved.prediction, color="tab:red", lw=0.8, label="residual " + label)
     for index, window in enumerate(d.mismatch):
         for axis in (top, bottom):
-            axis.axvspan(window["t_start_s"], window["t_end_s"], color="gold", alpha=0.3, lw=0,
+            axis.axvspan(window.t_start_s, window.t_end_s, color="gold", alpha=0.3, lw=0,
                          label="mismatch window" if index == 0 and axis is bottom else None)
     top.set_ylabel(unit)
     bottom.set_ylabel("residual " + unit)
@@ -155,4 +153,3 @@ def diagnosis_figure(path: Path, d: Diagnosis) -> None:
     top.legend(loc="best", fontsize=8)
     bottom.legend(loc="best", fontsize=8)
     figure.savefig(path, dpi=120)
-    plt.close(figure)

@@ -7,8 +7,11 @@ their ranges, and labels every sample with its phase and regimes, so a mismatch 
 reported as "falling branch at high rate" or "after the pump stops".
 
 Ranges are physical ranges of the parameter checks, narrowed to what a recording of the
-kind can tell apart; ``log`` parameters are fitted on their logarithm. ``scans`` names
-the parameters that move events in time, which are scanned over a grid first.
+kind can tell apart; ``log`` parameters are fitted on their logarithm. The mechanisms a
+diagnosis may propose, the base formulation and the ranges of the parameters each mechanism
+adds are read from the model's declared catalogue (:mod:`kernel.mechanisms`); a subject adds
+the nominal model's free parameters, scans and labels. ``scans`` names the parameters that
+move events in time, which are scanned over a grid first.
 """
 
 from __future__ import annotations
@@ -21,8 +24,8 @@ from scipy.integrate import cumulative_trapezoid
 
 from bio2haptic.actuator import damper
 from bio2haptic.actuator.parameters import ActuatorParameters, load_actuator_parameters
-from bio2haptic.actuator.plant import DEFAULT_MECHANISMS as KNOB_MECHANISMS
 from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
+from bio2haptic.kinds import KINDS, kind_named
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters, stick_times
 from tissue_models.parameter_sets import load_parameter_set
@@ -53,6 +56,36 @@ class Free:
     source: str = ""
 
 
+class Subject:
+    """What every subject reads off its kind's declared mechanisms (:mod:`bio2haptic.kinds`)."""
+
+    kind = ""
+
+    @property
+    def catalogue(self):
+        return KINDS[self.kind].catalogue()
+
+    @property
+    def library(self) -> tuple[str, ...]:
+        """The mechanisms a diagnosis tries, in order."""
+        return self.catalogue.library
+
+    @property
+    def base(self) -> frozenset:
+        """The formulation a diagnosis starts from: every library mechanism off."""
+        return self.catalogue.base
+
+    def parameters_with(self, values: dict):
+        """The subject's parameter set with fitted ``values`` (checked like any parameter set)."""
+        return dataclasses.replace(self.parameters, **values)
+
+    @property
+    def free_mechanism(self) -> dict:
+        """The parameters each library mechanism adds, with their fit ranges."""
+        return {m.name: tuple(Free(p.name, p.low, p.high, p.log, source=p.source) for p in m.parameters)
+                for m in self.catalogue if m.diagnosable}
+
+
 def _labels(values, names):
     """Index array ``values`` (0, 1, ...) into its names."""
     return np.asarray(names, dtype=object)[np.asarray(values, dtype=int)]
@@ -64,20 +97,9 @@ def _tertiles(signal, names=("low", "mid", "high")):
 
 
 # -- infusion ---------------------------------------------------------------------------
-class InfusionSubject:
-    kind = "infusion"
-    library = ("strain_dependent_permeability", "cavity_compliance", "backflow", "line_compliance",
-               "tissue_viscoelasticity", "sensor_drift")
-    base = frozenset()  # the formulation with every library mechanism off: linear Darcy, rigid cavity
+class InfusionSubject(Subject):
+    kind = "infusion"  # base formulation: linear Darcy, rigid cavity
     free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5))
-    free_mechanism = {
-        "strain_dependent_permeability": (Free("strain_coefficient_M", 0.1, 40.0),),
-        "cavity_compliance": (),
-        "backflow": (Free("backflow_conductance_m3_Pa_s", 1e-16, 1e-11), Free("backflow_opening_Pa", 10.0, 3e4)),
-        "line_compliance": (Free("line_compliance_m3_Pa", 1e-15, 1e-10), Free("line_resistance_Pa_s_m3", 1e8, 1e14)),
-        "tissue_viscoelasticity": (Free("viscoelastic_fraction", 0.05, 20.0), Free("viscoelastic_time_s", 2.0, 3000.0)),
-        "sensor_drift": (Free("sensor_drift_Pa_s", -5.0, 5.0, log=False),),
-    }
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
 
     def __init__(self, parameters: InfusionParameters | None = None):
@@ -95,7 +117,7 @@ class InfusionSubject:
         return {"t": t - t[0], "schedule": FlowSchedule.from_series(t - t[0], flow)}
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
-        parameters = dataclasses.replace(self.parameters, **values)
+        parameters = self.parameters_with(values)
         model = InfusionModel(parameters, mechanisms=frozenset(mechanisms), n_cells=self.cells)
         return model.solve(prepared["schedule"], prepared["t"], rtol=1e-5, atol_Pa=1e-2).measured_pressure_Pa
 
@@ -242,7 +264,7 @@ def event_options(t_s, z_m, force_N, stick_speed_m_s) -> list:
     return options
 
 
-class NeedleSubject:
+class NeedleSubject(Subject):
     """The needle model as a diagnosis sees it.
 
     The nominal refit moves every parameter of the base formulation (contact onset,
@@ -254,18 +276,7 @@ class NeedleSubject:
     """
 
     kind = "needle"
-    library = ("tissue_relaxation", "velocity_dependent_friction", "extra_membrane", "sensor_drift")
-    base = frozenset({"contact_viscoelasticity", "rate_dependent_rupture"})
     free_nominal = NEEDLE_NOMINAL
-    free_mechanism = {
-        "tissue_relaxation": (Free("relaxation_g1", 0.02, 0.6, log=False), Free("relaxation_tau1_s", 0.05, 5.0),
-                              Free("relaxation_g2", 0.02, 0.38, log=False), Free("relaxation_tau2_s", 5.0, 300.0)),
-        "velocity_dependent_friction": (Free("viscous_friction_N_s_m2", 1.0, 1e5),),
-        "extra_membrane": (Free("extra_membrane_depth_m", 1e-4, 0.3, log=False),
-                           Free("extra_membrane_rupture_force_N", 0.002, 0.5),
-                           Free("extra_membrane_stiffness_a2_N_m2", 100.0, 1e5)),
-        "sensor_drift": (Free("sensor_drift_N_s", -0.01, 0.01, log=False),),
-    }
     # A sensor gain error scales every force of the model, and the rupture criterion compares two
     # model forces: it is the same as scaling the force parameters, so it is part of them.
     gain_range = (1.0, 1.0)
@@ -332,7 +343,7 @@ class NeedleSubject:
         return {"motion": NeedleMotion(t, z), "t": t, "simulated": NeedleMotion(t[kept], z[kept]),
                 "force": recording.table["F_N"].to_numpy()}
 
-    def tissue(self, values: dict) -> NeedleParameters:
+    def parameters_with(self, values: dict) -> NeedleParameters:
         """The parameter set with the fitted values: the first membrane's own, the layers' in proportion."""
         p = self.parameters
         layers = list(p.layers)
@@ -363,7 +374,7 @@ class NeedleSubject:
         return dataclasses.replace(p, layers=tuple(layers), **plain)
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
-        model = NeedleModel(self.tissue(values), mechanisms=frozenset(mechanisms))
+        model = NeedleModel(self.parameters_with(values), mechanisms=frozenset(mechanisms))
         simulated = prepared["simulated"]
         onset = values.get("contact_onset_m", 0.0)
         if onset:
@@ -379,7 +390,7 @@ class NeedleSubject:
 
     def labels(self, recording: Recording, predicted: np.ndarray, values: dict | None = None):
         values = values or {}
-        model = NeedleModel(self.tissue(values), mechanisms=self.base)
+        model = NeedleModel(self.parameters_with(values), mechanisms=self.base)
         motion = self.prepare(recording)["motion"]
         onset = values.get("contact_onset_m", 0.0)
         result = model.simulate(NeedleMotion(motion.t_s, motion.z_m - onset) if onset else motion)
@@ -395,25 +406,10 @@ class NeedleSubject:
 ANGLE_HARMONICS = 12  # of the rotor angle, for the black-box test (cogging has one per pole pair)
 
 
-class ActuatorSubject:
-    kind = "actuator"
-    library = ("hysteresis", "rate_dependent_hysteresis", "field_lag", "thermal_drift", "sensor_delay",
-               "speed_dependent_viscous", "magnetic_saturation")
-    base = frozenset(KNOB_MECHANISMS - set(library))  # coil R-L, fluid lag, sensor bandwidth
+class ActuatorSubject(Subject):
+    kind = "actuator"  # base formulation: coil R-L, fluid lag, sensor bandwidth
     free_nominal = (Free("yield_stress_at_reference_Pa", 300.0, 3e4), Free("seal_torque_Nmm", 0.5, 50.0),
                     Free("yield_stress_exponent", 1.0, 3.0, log=False))
-    free_mechanism = {
-        "hysteresis": (Free("hysteresis_share", 0.02, 0.9, log=False), Free("hysteresis_threshold_A", 0.005, 0.3)),
-        "rate_dependent_hysteresis": (Free("hysteresis_share", 0.02, 0.9, log=False),
-                                      Free("hysteresis_threshold_A", 0.005, 0.3),
-                                      Free("hysteresis_rate_time_s", 1e-3, 1.0)),
-        "field_lag": (Free("eddy_time_s", 2e-4, 0.3),),
-        "thermal_drift": (Free("coil_heat_capacity_J_K", 3.0, 3000.0), Free("coil_to_housing_K_W", 0.1, 20.0)),
-        "sensor_delay": (Free("sensor_delay_s", 0.0, 0.05, log=False),),
-        "speed_dependent_viscous": (Free("fluid_viscosity_40C_Pa_s", 0.005, 5.0),),
-        "magnetic_saturation": (Free("saturation_ampere_turns", 100.0, 2000.0),),
-    }
-
     max_samples = 60_000  # a longer recording is averaged in blocks first (10 min at 10 ms)
 
     def __init__(self, parameters: ActuatorParameters | None = None):
@@ -489,19 +485,10 @@ class ActuatorSubject:
 
 
 # -- linear MR damper -------------------------------------------------------------------
-class DamperSubject:
+class DamperSubject(Subject):
     kind = "damper"
-    library = damper.MECHANISMS
-    base = frozenset()
     free_nominal = (Free("viscous_N_s_m", 1.0, 1e5), Free("yield_force_N", 0.0, 1e4, log=False),
                     Free("yield_force_per_command_N", 1.0, 1e5), Free("smoothing_speed_m_s", 1e-4, 0.1))
-    free_mechanism = {
-        "hysteresis": (Free("preyield_displacement_m", 1e-6, 1e-2),),
-        "field_lag": (Free("field_time_s", 1e-4, 1.0),),
-        "magnetic_saturation": (Free("saturation_force_N", 10.0, 1e5),),
-        "speed_dependent_viscous": (Free("flow_index", 0.1, 1.8, log=False),),
-        "sensor_delay": (Free("sensor_delay_s", 0.0, 0.05, log=False),),
-    }
 
     def __init__(self, parameters: damper.DamperParameters | None = None):
         self.parameters = parameters or damper.load_damper_parameters().values
@@ -519,7 +506,7 @@ class DamperSubject:
         return {"t": table["t_s"].to_numpy(), "command": command, "x": x, "v": v}
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
-        p = dataclasses.replace(self.parameters, **values)
+        p = self.parameters_with(values)
         return damper.damper_force(p, mechanisms, prepared["t"], prepared["command"], prepared["x"], prepared["v"])
 
     def labels(self, recording: Recording, predicted: np.ndarray, values: dict | None = None):
@@ -534,11 +521,9 @@ class DamperSubject:
         return phase.astype(object), {key: value.astype(object) for key, value in regimes.items()}
 
 
-SUBJECTS = {"infusion": InfusionSubject, "needle": NeedleSubject, "actuator": ActuatorSubject,
-            "damper": DamperSubject}
+SUBJECTS = {name: globals()[kind.subject] for name, kind in KINDS.items()}
 
 
 def subject_for(kind: str, parameters=None):
-    if kind not in SUBJECTS:
-        raise ParameterError(f"kind must be one of {list(SUBJECTS)}, got {kind!r}")
-    return SUBJECTS[kind](parameters)
+    """The diagnosis subject of a kind (see :mod:`bio2haptic.kinds`), on ``parameters`` or its default set."""
+    return SUBJECTS[kind_named(kind).name](parameters)

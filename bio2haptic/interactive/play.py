@@ -33,8 +33,9 @@ from kernel.validation import ParameterError
 
 from .. import atomic, io
 from ..cases import Case
-from ..pipeline import KNOB_ACTUATOR, case_inputs, case_parameters, case_scaling, knob
+from ..knob import KNOB_ACTUATOR, load_knob, knob_files
 from ..provenance import provenance
+from ..tissue import case_files, case_parameters, case_scaling
 from .operator import DEFAULT_OPERATOR, Operator, VirtualOperator, load_operator
 from .operator import PARAMETER_DIR as OPERATOR_DIR
 from .step import OUTPUTS, InteractiveNeedle, NeedleDriver, phase_names
@@ -62,7 +63,7 @@ def interactive_needle(case: Case, actuator: str = KNOB_ACTUATOR) -> Interactive
     parameters = load_needle_parameters(case.needle_parameters).values
     model = NeedleModel(parameters) if case.needle_mechanisms is None else NeedleModel(
         parameters, mechanisms=case.needle_mechanisms)
-    plant, controller, tables = knob(actuator)
+    plant, controller, tables = load_knob(actuator)
     return InteractiveNeedle(model, NeedleDriver.from_case(case.interactive), case_scaling(case), controller, tables,
                              plant.dt_s)
 
@@ -71,7 +72,7 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
     """The operator turning the knob through the case's tissue, without writing anything."""
     started = time.perf_counter()
     interactive = interactive_needle(case, actuator)
-    plant = knob(actuator)[0]
+    plant = load_knob(actuator).plant
     driver, hand, dt = interactive.driver, operator.hand, plant.dt_s
     samples = int(round(operator.duration_s() / dt)) + 1
     if samples > 600_001:
@@ -186,7 +187,7 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
         "tracking_while_moving": {"rmse_Nmm": float(np.sqrt(np.mean(error[moving] ** 2))) if moving.any() else None},
         "simulated_s": float(t[-1] + dt), "runtime_s": seconds, "real_time_factor": float((t[-1] + dt) / seconds),
         "actuator": str(actuator),
-        "provenance": provenance(inputs={**case_inputs(case, actuator),
+        "provenance": provenance(inputs={**case_files(case), **knob_files(actuator),
                                          "operator": operator.path or OPERATOR_DIR / f"{DEFAULT_OPERATOR}.toml"},
                                  parameters=case_parameters(case), seed=seed),
     }
@@ -210,11 +211,11 @@ def play_case(case: Case, out_dir: Path, *, operator: str | Path = DEFAULT_OPERA
 
 def figure(path: Path, played: Play) -> None:
     """Operator motion, depth and phases, force, torque (rendered, reference, unrenderable)."""
-    from ..plots import PHASE_COLOURS, plt
+    from ..plots import PHASE_COLOURS, new_figure
 
     table = played.table
     t = table["t_s"].to_numpy()
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, axes = new_figure(4, 1, figsize=(9, 10), sharex=True)
     axes[0].plot(t, table["theta_rad"], label="knob angle θ")
     axes[0].plot(t, table["hand_eq_rad"], "--", label="hand equilibrium")
     axes[0].set_ylabel("angle [rad]")
@@ -245,6 +246,4 @@ def figure(path: Path, played: Play) -> None:
     check = played.report["checks"][0]
     fig.suptitle(f"{played.case.name}: interactive needle driver — unrenderable share {100 * share:.1f} %, "
                  f"puncture {check['status']}", fontsize=10)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -32,9 +32,9 @@ from tissue_models.infusion import InfusionModel
 from tissue_models.needle import NeedleModel, NeedleMotion
 from tissue_models.schedules import FlowSchedule
 
-from .engine import Problem, diagnose
-from .recording import check_recording
-from .subjects import SUBJECTS
+from bio2haptic.diagnose.engine import Problem, diagnose
+from bio2haptic.diagnose.recording import check_recording
+from bio2haptic.diagnose.subjects import subject_for
 
 SNRS = (0.5, 1.0, 2.0, 4.0, 8.0)
 NULL_CASES = 13
@@ -134,7 +134,7 @@ def _perturbed(subject, rng):
 
 
 def _lag(t, u, tau):
-    return damper._first_order_lag(t, u, tau)
+    return damper.first_order_lag(t, u, tau)
 
 
 def _drift(t, rng, scale):
@@ -343,7 +343,7 @@ def _unabsorbed(subject, table, case) -> np.ndarray:
     physics, however large it is.
     """
     recording = check_recording(table, case.kind)
-    nominal = INFUSION_NOMINAL if case.kind == "infusion" else subject.base
+    nominal = _nominal(case) or subject.base
     baseline = Problem(subject, recording, None).fit(nominal, {})
     return recording.table[recording.measured].to_numpy() - baseline.prediction
 
@@ -351,7 +351,7 @@ def _unabsorbed(subject, table, case) -> np.ndarray:
 def generate(case: BlindCase):
     """(recording, held-out recording, true effect window [s] or None) of a case."""
     rng = np.random.default_rng(case.seed)
-    subject = SUBJECTS[case.kind]()
+    subject = subject_for(case.kind)
     generator = GENERATORS[case.kind](subject)
     values = _perturbed(subject, rng)
     recordings, window = [], None
@@ -377,16 +377,22 @@ def generate(case: BlindCase):
 LOCAL = {"extra_membrane"}  # effects confined to a window, scored by overlap
 
 
+def _nominal(case: BlindCase):
+    """The model a case is diagnosed against: an infusion recording against the infusion model's
+    nominal mechanisms, as a case's recording would be; the other kinds against their base
+    formulation (None: the subject's base)."""
+    return INFUSION_NOMINAL if case.kind == "infusion" else None
+
+
 def run_case(case: BlindCase) -> dict:
     recording, holdout, window = generate(case)
-    subject = SUBJECTS[case.kind]()
-    nominal = INFUSION_NOMINAL if case.kind == "infusion" else None
-    d = diagnose(subject, recording, nominal_mechanisms=nominal, holdout=holdout)
+    subject = subject_for(case.kind)
+    d = diagnose(subject, recording, nominal_mechanisms=_nominal(case), holdout=holdout)
     iou = None
     if window is not None and set(case.label) & LOCAL and d.mismatch:
         top = d.mismatch[0]
-        overlap = max(0.0, min(window[1], top["t_end_s"]) - max(window[0], top["t_start_s"]))
-        union = max(window[1], top["t_end_s"]) - min(window[0], top["t_start_s"])
+        overlap = max(0.0, min(window[1], top.t_end_s) - max(window[0], top.t_start_s))
+        union = max(window[1], top.t_end_s) - min(window[0], top.t_start_s)
         iou = overlap / union if union > 0 else 0.0
     ratio = (d.improved.rmse_holdout / d.baseline.rmse_holdout) if d.improved is not None else 1.0
     return {"kind": case.kind, "answer": case.answer, "verdict": d.verdict, "snr": case.snr,

@@ -1,0 +1,28 @@
+"""The knob's controllers: one entry each, every list of controller names read from here.
+
+Light on purpose (no numerical imports), so the command line can offer the names at once.
+:func:`bio2haptic.loop.make_controller` builds a controller from its entry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    name: str
+    title: str
+    needs_tables: bool  # uses the identified HHC tables (inverse backbone and branch compensation)
+    tuned: bool  # its PID gains are tuned on the knob model (bio2haptic/tuning.py)
+    source: str
+
+
+CONTROLLERS = {entry.name: entry for entry in (
+    ControllerEntry("hhc", "hierarchical hysteresis-compensated controller", True, False,
+                    "seed paper, Algorithm 1 and Table II"),
+    ControllerEntry("ffpi", "inverse-backbone feedforward with PI feedback", True, True,
+                    "seed paper, Table III baseline"),
+    ControllerEntry("pid", "PID feedback only", False, True, "seed paper, Table III baseline"),
+)}
+CONTROLLER_NAMES = tuple(CONTROLLERS)
