@@ -6,6 +6,7 @@ its unit, the value received and the accepted range.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -124,3 +125,41 @@ def store_floats(instance, names) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{name} must be a number, got {value!r}")
         object.__setattr__(instance, name, float(value))  # range checks follow and catch NaN/inf
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """The accepted range of a parameter field, declared once in the field's metadata."""
+
+    quantity: str  # the name messages use ("permeability kappa")
+    unit: str
+    low: float
+    high: float
+    low_inclusive: bool = False
+    high_inclusive: bool = True
+    hint: str = ""  # appended to the message: the likely unit mistake
+
+    def check(self, value) -> float:
+        try:
+            return check_range(self.quantity, value, self.unit, self.low, self.high,
+                               low_inclusive=self.low_inclusive, high_inclusive=self.high_inclusive)
+        except ParameterError as error:
+            raise ParameterError(f"{error} ({self.hint})" if self.hint else str(error)) from None
+
+
+def bounded(quantity: str, unit: str, low: float, high: float, *, low_inclusive: bool = False,
+            high_inclusive: bool = True, hint: str = ""):
+    """A dataclass field whose accepted range is :class:`Bounds` (checked by :func:`check_bounds`)."""
+    return dataclasses.field(metadata={"bounds": Bounds(quantity, unit, low, high, low_inclusive, high_inclusive,
+                                                        hint)})
+
+
+def bounds_of(cls_or_instance) -> dict[str, Bounds]:
+    """Field name → declared :class:`Bounds` of a dataclass."""
+    return {f.name: f.metadata["bounds"] for f in dataclasses.fields(cls_or_instance) if "bounds" in f.metadata}
+
+
+def check_bounds(instance) -> None:
+    """Check every field of ``instance`` that declares its :class:`Bounds`, in declaration order."""
+    for name, bounds in bounds_of(instance).items():
+        bounds.check(getattr(instance, name))

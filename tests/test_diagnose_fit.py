@@ -49,7 +49,7 @@ def test_unknown_kind_is_refused():
 
 
 def _held_out(residual):
-    from bio2haptic.diagnose.engine import Model
+    from bio2haptic.diagnose.fit import Model
     return Model(frozenset(), {}, 0.0, residual, 0.0, float(np.sqrt(np.mean(residual**2))), residual, 0)
 
 
@@ -78,11 +78,11 @@ def test_a_nominal_parameter_left_at_its_bound_is_warned():
 
 def test_needle_base_nests_the_forms_without_viscous_branches_and_with_a_fixed_rupture():
     """Every term of the base can switch itself off: K' and the cutting force reach 0, n reaches 0."""
-    from bio2haptic.diagnose.engine import _from_unit
+    from bio2haptic.diagnose.fit import from_unit
     subject = subject_for("needle")
     free = {item.name: item for item in subject.free_nominal}
     for name in ("maxwell_stiffness_N_m2", "cutting_force_N", "friction_N_m"):
-        assert _from_unit(free[name], 0.0) == 0.0
+        assert from_unit(free[name], 0.0) == 0.0
     assert free["rupture_speed_exponent"].low == 0.0 and free["contact_linear_share"].low == 0.0
     values = {"rupture_force_N": 0.18, "puncture_depth_m": 4e-3, "contact_linear_share": 1.0,
               "maxwell_stiffness_N_m2": 0.0, "rupture_speed_exponent": 0.0, "friction_N_m": 7.0}

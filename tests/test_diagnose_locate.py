@@ -31,8 +31,8 @@ def test_a_hidden_bump_is_located():
     phase = np.where(t < 600, "infusion", "relaxation")
     windows = mismatch_windows(t, residual, phase=phase)
     assert windows and iou((windows[0].t_start_s, windows[0].t_end_s), (300.0, 400.0)) >= 0.5
-    assert windows[0]["phase"] == "infusion"
-    assert windows[0]["share_of_error"] > 0.3  # 10 % of the time carries far more than 10 % of the error
+    assert windows[0].phase == "infusion"
+    assert windows[0].share_of_error > 0.3  # 10 % of the time carries far more than 10 % of the error
 
 
 def test_a_weak_bump_is_located_over_its_extent_not_just_its_peak():

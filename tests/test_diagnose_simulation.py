@@ -8,7 +8,8 @@ import pytest
 
 from bio2haptic.actuator.plant import ActuatorModel, ParameterisedPlant
 from bio2haptic.diagnose.recording import averaged, check_recording
-from bio2haptic.diagnose.subjects import ActuatorSubject, NeedleSubject, simulation_samples
+from bio2haptic.diagnose.needle_events import simulation_samples
+from bio2haptic.diagnose.subjects import ActuatorSubject, NeedleSubject
 from tissue_models.needle import NeedleModel, NeedleMotion
 from kernel.validation import ParameterError
 

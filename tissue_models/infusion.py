@@ -25,6 +25,9 @@ The stiff system is integrated by CVODES (variable-order BDF, Newton with the ex
 sparse Jacobian, through CasADi), one call per stretch of the pump program where Q(t)
 is continuous. :meth:`InfusionModel.step`
 advances one implicit-Euler step for online (1 kHz) use.
+
+The module is longer than most (about 530 lines) because the parameters, the mechanisms and
+the one right-hand side shared by the batch solver and the online step are one model.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
-from kernel.validation import ParameterError, check_positive, check_range, store_floats
+from kernel.validation import Bounds, ParameterError, bounded, check_bounds, check_positive, check_range, store_floats
 
 from .permeability import LAWS, PermeabilityLaw
 from .schedules import FlowSchedule, check_flow
@@ -114,56 +117,34 @@ class InfusionParameters:
         Referential solid volume fraction φ0 [-] of the Holmes–Mow law.
     """
 
-    permeability_m2: float
-    fluid_viscosity_Pa_s: float
-    youngs_modulus_Pa: float
-    poisson_ratio: float
-    cavity_radius_m: float
+    permeability_m2: float = bounded("permeability kappa", "m^2", 1e-21, 1e-15, low_inclusive=True,
+                                     hint=_PERMEABILITY_HINT)
+    fluid_viscosity_Pa_s: float = bounded("fluid viscosity mu", "Pa s", 1e-4, 0.1,
+                                          hint="water at 37 C is 6.9e-4 Pa s; 1 mPa s = 1e-3 Pa s")
+    youngs_modulus_Pa: float = bounded("Young's modulus E", "Pa", 10.0, 1e6,
+                                       hint="brain tissue is 0.5-20 kPa; 1 kPa = 1000 Pa")
+    poisson_ratio: float = bounded("Poisson ratio nu", "-", 0.0, 0.5, high_inclusive=False)
+    cavity_radius_m: float = bounded("cavity radius a", "m", 1e-5, 5e-3, low_inclusive=True,
+                                     hint="cannula tips are 0.05-1 mm; 1 mm = 1e-3 m")
     outer_radius_m: float
-    strain_coefficient_M: float
-    holmes_mow_alpha: float
-    solid_fraction_0: float
-    line_compliance_m3_Pa: float
-    line_resistance_Pa_s_m3: float
-    backflow_opening_Pa: float
-    backflow_conductance_m3_Pa_s: float
-    viscoelastic_fraction: float
-    viscoelastic_time_s: float
-    sensor_offset_Pa: float
-    sensor_drift_Pa_s: float
+    strain_coefficient_M: float = bounded("strain coefficient M", "-", 0.0, 50.0, low_inclusive=True)
+    holmes_mow_alpha: float = bounded("Holmes-Mow exponent alpha", "-", 0.0, 10.0, low_inclusive=True)
+    solid_fraction_0: float = bounded("solid volume fraction phi0", "-", 0.0, 1.0, low_inclusive=True,
+                                      high_inclusive=False)
+    line_compliance_m3_Pa: float = bounded("line compliance", "m^3/Pa", 0.0, 1e-9, low_inclusive=True,
+                                           hint="1 uL/kPa = 1e-12 m^3/Pa")
+    line_resistance_Pa_s_m3: float = bounded("line resistance", "Pa s/m^3", 0.0, 1e16)
+    backflow_opening_Pa: float = bounded("backflow opening pressure", "Pa", 0.0, 1e5, low_inclusive=True)
+    backflow_conductance_m3_Pa_s: float = bounded("backflow conductance", "m^3/(Pa s)", 0.0, 1e-9, low_inclusive=True)
+    viscoelastic_fraction: float = bounded("viscoelastic creep fraction", "-", 0.0, 20.0, low_inclusive=True)
+    viscoelastic_time_s: float = bounded("viscoelastic retardation time", "s", 0.0, 1e5)
+    sensor_offset_Pa: float = bounded("pressure sensor offset", "Pa", -1e5, 1e5, low_inclusive=True)
+    sensor_drift_Pa_s: float = bounded("pressure sensor drift", "Pa/s", -100.0, 100.0, low_inclusive=True)
 
     def __post_init__(self) -> None:
         store_floats(self, [f.name for f in dataclasses.fields(self)])
-        a = self.cavity_radius_m
-        # (field, quantity, unit, low, high, low inclusive, high inclusive, hint for unit mistakes)
-        ranges = [
-            ("permeability_m2", "permeability kappa", "m^2", 1e-21, 1e-15, True, True, _PERMEABILITY_HINT),
-            ("fluid_viscosity_Pa_s", "fluid viscosity mu", "Pa s", 1e-4, 0.1, False, True,
-             "water at 37 C is 6.9e-4 Pa s; 1 mPa s = 1e-3 Pa s"),
-            ("youngs_modulus_Pa", "Young's modulus E", "Pa", 10.0, 1e6, False, True,
-             "brain tissue is 0.5-20 kPa; 1 kPa = 1000 Pa"),
-            ("poisson_ratio", "Poisson ratio nu", "-", 0.0, 0.5, False, False, ""),
-            ("cavity_radius_m", "cavity radius a", "m", 1e-5, 5e-3, True, True,
-             "cannula tips are 0.05-1 mm; 1 mm = 1e-3 m"),
-            ("outer_radius_m", "outer radius b", "m", 2.0 * a if a > 0 else 0.0, 0.2, False, True, "b > 2a"),
-            ("strain_coefficient_M", "strain coefficient M", "-", 0.0, 50.0, True, True, ""),
-            ("holmes_mow_alpha", "Holmes-Mow exponent alpha", "-", 0.0, 10.0, True, True, ""),
-            ("solid_fraction_0", "solid volume fraction phi0", "-", 0.0, 1.0, True, False, ""),
-            ("line_compliance_m3_Pa", "line compliance", "m^3/Pa", 0.0, 1e-9, True, True, "1 uL/kPa = 1e-12 m^3/Pa"),
-            ("line_resistance_Pa_s_m3", "line resistance", "Pa s/m^3", 0.0, 1e16, False, True, ""),
-            ("backflow_opening_Pa", "backflow opening pressure", "Pa", 0.0, 1e5, True, True, ""),
-            ("backflow_conductance_m3_Pa_s", "backflow conductance", "m^3/(Pa s)", 0.0, 1e-9, True, True, ""),
-            ("viscoelastic_fraction", "viscoelastic creep fraction", "-", 0.0, 20.0, True, True, ""),
-            ("viscoelastic_time_s", "viscoelastic retardation time", "s", 0.0, 1e5, False, True, ""),
-            ("sensor_offset_Pa", "pressure sensor offset", "Pa", -1e5, 1e5, True, True, ""),
-            ("sensor_drift_Pa_s", "pressure sensor drift", "Pa/s", -100.0, 100.0, True, True, ""),
-        ]
-        for name, quantity, unit, low, high, low_in, high_in, hint in ranges:
-            try:
-                check_range(quantity, getattr(self, name), unit, low, high, low_inclusive=low_in,
-                            high_inclusive=high_in)
-            except ParameterError as error:
-                raise ParameterError(f"{error} ({hint})" if hint else str(error)) from None
+        check_bounds(self)
+        Bounds("outer radius b", "m", 2.0 * self.cavity_radius_m, 0.2, hint="b > 2a").check(self.outer_radius_m)
 
     @property
     def aggregate_modulus_Pa(self) -> float:

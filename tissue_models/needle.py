@@ -23,6 +23,10 @@ Physics (equations and sources in ``docs/needle-model.md``):
 
 One step function, written once over a small math namespace, serves a plain Python loop
 (the reference), the fast batch path (CasADi ``mapaccum``) and online stepping.
+
+The module is long (about 690 lines) on purpose: the layered parameters, their checks and
+mechanisms, the motion program and the step function are one model, and keeping them
+together keeps each equation next to the parameters and phases it uses.
 """
 
 from __future__ import annotations
@@ -39,7 +43,8 @@ import numpy as np
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.ops import CasadiMath, NumpyMath, PythonMath, RolledStep
 from kernel.parameters import ParameterSet, check_keys, parse_meta, parse_values, table
-from kernel.validation import ParameterError, check_increasing, check_positive, check_range, store_floats
+from kernel.validation import (ParameterError, bounded, check_bounds, check_increasing, check_positive, check_range,
+                               store_floats)
 
 from .parameter_sets import read_toml
 
@@ -89,32 +94,21 @@ class NeedleLayer:
     """
 
     name: str
-    top_m: float
-    stiffness_a1_N_m: float
-    stiffness_a2_N_m2: float
-    maxwell_stiffness_N_m2: float
-    maxwell_time_s: float
-    rupture_force_N: float
-    cutting_force_N: float
-    friction_N_m: float
-    viscous_friction_N_s_m2: float
+    top_m: float = bounded("top depth", "m", 0.0, MAX_DEPTH_M, low_inclusive=True, high_inclusive=False)
+    stiffness_a1_N_m: float = bounded("stiffness a1", "N/m", 0.0, 1e5, low_inclusive=True)
+    stiffness_a2_N_m2: float = bounded("stiffness a2", "N/m^2", 0.0, 1e8, low_inclusive=True)
+    maxwell_stiffness_N_m2: float = bounded("Maxwell stiffness K'", "N/m^2", 0.0, 1e9, low_inclusive=True)
+    maxwell_time_s: float = bounded("Maxwell time constant", "s", 0.0, 1e4)
+    rupture_force_N: float = bounded("rupture force", "N", 0.0, 100.0, low_inclusive=True)
+    cutting_force_N: float = bounded("cutting force", "N", 0.0, 100.0, low_inclusive=True)
+    friction_N_m: float = bounded("friction per length", "N/m", 0.0, 1e4, low_inclusive=True)
+    viscous_friction_N_s_m2: float = bounded("viscous friction", "N s/m^2", 0.0, 1e6, low_inclusive=True)
 
     def __post_init__(self) -> None:
         where = f"layer {self.name!r}: "
         store_floats(self, [f.name for f in dataclasses.fields(self) if f.name != "name"])
         try:
-            check_range("top depth", self.top_m, "m", 0.0, MAX_DEPTH_M, low_inclusive=True, high_inclusive=False)
-            for label, value, unit, high in [
-                ("stiffness a1", self.stiffness_a1_N_m, "N/m", 1e5),
-                ("stiffness a2", self.stiffness_a2_N_m2, "N/m^2", 1e8),
-                ("Maxwell stiffness K'", self.maxwell_stiffness_N_m2, "N/m^2", 1e9),
-                ("rupture force", self.rupture_force_N, "N", 100.0),
-                ("cutting force", self.cutting_force_N, "N", 100.0),
-                ("friction per length", self.friction_N_m, "N/m", 1e4),
-                ("viscous friction", self.viscous_friction_N_s_m2, "N s/m^2", 1e6),
-            ]:
-                check_range(label, value, unit, 0.0, high, low_inclusive=True)
-            check_positive("Maxwell time constant", self.maxwell_time_s, "s", 1e4)
+            check_bounds(self)
         except ParameterError as error:
             raise ParameterError(where + str(error)) from None
         if self.has_membrane and self.stiffness_a1_N_m == 0.0 and self.stiffness_a2_N_m2 == 0.0:
@@ -130,20 +124,20 @@ class NeedleParameters:
     """Layers in depth order and the parameters shared by all of them."""
 
     layers: tuple[NeedleLayer, ...]
-    rupture_reference_speed_m_s: float
-    rupture_speed_exponent: float
-    presliding_distance_m: float
-    tip_engagement_distance_m: float
-    stick_speed_m_s: float
-    relaxation_g1: float
-    relaxation_tau1_s: float
-    relaxation_g2: float
-    relaxation_tau2_s: float
-    extra_membrane_depth_m: float
-    extra_membrane_rupture_force_N: float
-    extra_membrane_stiffness_a2_N_m2: float
-    sensor_offset_N: float
-    sensor_drift_N_s: float
+    rupture_reference_speed_m_s: float = bounded("rupture reference speed", "m/s", 0.0, MAX_SPEED_M_S)
+    rupture_speed_exponent: float = bounded("rupture speed exponent", "-", 0.0, 1.0, low_inclusive=True)
+    presliding_distance_m: float = bounded("presliding distance", "m", 0.0, 0.01)
+    tip_engagement_distance_m: float = bounded("tip engagement distance", "m", 0.0, 0.01)
+    stick_speed_m_s: float = bounded("stick speed", "m/s", 0.0, 1e-2)
+    relaxation_g1: float = bounded("relaxation g1", "-", 0.0, 1.0, low_inclusive=True)
+    relaxation_tau1_s: float = bounded("relaxation time tau1", "s", 0.0, 1e5)
+    relaxation_g2: float = bounded("relaxation g2", "-", 0.0, 1.0, low_inclusive=True)
+    relaxation_tau2_s: float = bounded("relaxation time tau2", "s", 0.0, 1e5)
+    extra_membrane_depth_m: float = bounded("extra membrane depth", "m", 0.0, MAX_DEPTH_M)
+    extra_membrane_rupture_force_N: float = bounded("extra membrane rupture force", "N", 0.0, 100.0)
+    extra_membrane_stiffness_a2_N_m2: float = bounded("extra membrane stiffness a2", "N/m^2", 0.0, 1e8)
+    sensor_offset_N: float = bounded("force sensor offset", "N", -100.0, 100.0, low_inclusive=True)
+    sensor_drift_N_s: float = bounded("force sensor drift", "N/s", -10.0, 10.0, low_inclusive=True)
 
     def __post_init__(self) -> None:
         store_floats(self, [f.name for f in dataclasses.fields(self) if f.name != "layers"])
@@ -154,25 +148,12 @@ class NeedleParameters:
             raise ParameterError(f"the first layer must start at the tissue surface (top_m = 0), got {tops[0]:g} m")
         if len(tops) > 1:
             check_increasing("layer top depths", tops, "m")
-        check_positive("rupture reference speed", self.rupture_reference_speed_m_s, "m/s", MAX_SPEED_M_S)
-        check_range("rupture speed exponent", self.rupture_speed_exponent, "-", 0.0, 1.0, low_inclusive=True)
-        check_positive("presliding distance", self.presliding_distance_m, "m", 0.01)
-        check_positive("tip engagement distance", self.tip_engagement_distance_m, "m", 0.01)
-        check_positive("stick speed", self.stick_speed_m_s, "m/s", 1e-2)
-        for label, value in [("relaxation g1", self.relaxation_g1), ("relaxation g2", self.relaxation_g2)]:
-            check_range(label, value, "-", 0.0, 1.0, low_inclusive=True)
+        check_bounds(self)
         if self.relaxation_g1 + self.relaxation_g2 >= 1.0:
             raise ParameterError(
                 f"relaxation g1 + g2 = {self.relaxation_g1 + self.relaxation_g2:g} must be < 1 "
                 "(the long-term modulus must stay positive)"
             )
-        check_positive("relaxation time tau1", self.relaxation_tau1_s, "s", 1e5)
-        check_positive("relaxation time tau2", self.relaxation_tau2_s, "s", 1e5)
-        check_range("extra membrane depth", self.extra_membrane_depth_m, "m", 0.0, MAX_DEPTH_M)
-        check_range("extra membrane rupture force", self.extra_membrane_rupture_force_N, "N", 0.0, 100.0)
-        check_range("extra membrane stiffness a2", self.extra_membrane_stiffness_a2_N_m2, "N/m^2", 0.0, 1e8)
-        check_range("force sensor offset", self.sensor_offset_N, "N", -100.0, 100.0, low_inclusive=True)
-        check_range("force sensor drift", self.sensor_drift_N_s, "N/s", -10.0, 10.0, low_inclusive=True)
 
     def without_layers(self, names) -> NeedleParameters:
         """The same tissue with the named layers removed (e.g. to drop a membrane)."""

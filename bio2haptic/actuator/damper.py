@@ -31,7 +31,7 @@ from scipy.signal import lfilter
 
 from kernel.parameters import ParameterSet, load_parameter_file
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
-from kernel.validation import ParameterError, check_range, store_floats
+from kernel.validation import ParameterError, bounded, check_bounds, store_floats
 
 CATALOGUE = Catalogue("damper", [
     Mechanism("hysteresis", "pre-yield hysteresis: a Dahl variable builds the yield force up over x_y after each "
@@ -53,28 +53,24 @@ PARAMETERS = Path(__file__).with_name("parameters") / "mr_damper.toml"
 
 @dataclass(frozen=True, kw_only=True)
 class DamperParameters:
-    viscous_N_s_m: float  # c0
-    yield_force_N: float  # F0, at zero command (residual field and seal friction)
-    yield_force_per_command_N: float  # k, per V (u_V) or per A (i_A)
-    smoothing_speed_m_s: float  # v_s
-    force_offset_N: float  # load-cell offset
-    preyield_displacement_m: float  # x_y (hysteresis)
-    field_time_s: float  # τ_f (field_lag)
-    saturation_force_N: float  # F_sat (magnetic_saturation)
-    flow_index: float  # n (speed_dependent_viscous)
-    reference_speed_m_s: float  # v_r (speed_dependent_viscous)
-    sensor_delay_s: float  # τ_d (sensor_delay)
+    viscous_N_s_m: float = bounded("viscous coefficient c0", "N s/m", 0.0, 1e6, low_inclusive=True)
+    # at zero command: residual field and seal friction
+    yield_force_N: float = bounded("yield force F0", "N", 0.0, 1e5, low_inclusive=True)
+    # per V (u_V) or per A (i_A)
+    yield_force_per_command_N: float = bounded("yield force per command k", "N per command unit", 0.0, 1e5,
+                                               low_inclusive=True)
+    smoothing_speed_m_s: float = bounded("smoothing speed v_s", "m/s", 1e-6, 1.0, low_inclusive=True)
+    force_offset_N: float = bounded("load-cell offset", "N", -1e5, 1e5, low_inclusive=True)
+    preyield_displacement_m: float = bounded("pre-yield displacement x_y", "m", 1e-7, 0.1, low_inclusive=True)
+    field_time_s: float = bounded("field time constant tau_f", "s", 1e-5, 10.0, low_inclusive=True)
+    saturation_force_N: float = bounded("saturation force F_sat", "N", 1e-3, 1e6, low_inclusive=True)
+    flow_index: float = bounded("flow index n", "-", 0.05, 2.0, low_inclusive=True)
+    reference_speed_m_s: float = bounded("reference speed v_r", "m/s", 1e-4, 10.0, low_inclusive=True)
+    sensor_delay_s: float = bounded("sensor delay tau_d", "s", 0.0, 1.0, low_inclusive=True)
 
     def __post_init__(self) -> None:
         store_floats(self, [f.name for f in dataclasses.fields(self)])
-        for name, unit, low, high in (("viscous_N_s_m", "N s/m", 0.0, 1e6), ("yield_force_N", "N", 0.0, 1e5),
-                                      ("yield_force_per_command_N", "N per command unit", 0.0, 1e5),
-                                      ("smoothing_speed_m_s", "m/s", 1e-6, 1.0),
-                                      ("force_offset_N", "N", -1e5, 1e5),
-                                      ("preyield_displacement_m", "m", 1e-7, 0.1), ("field_time_s", "s", 1e-5, 10.0),
-                                      ("saturation_force_N", "N", 1e-3, 1e6), ("flow_index", "-", 0.05, 2.0),
-                                      ("reference_speed_m_s", "m/s", 1e-4, 10.0), ("sensor_delay_s", "s", 0.0, 1.0)):
-            check_range(name.replace("_", " "), getattr(self, name), unit, low, high, low_inclusive=True)
+        check_bounds(self)
 
 
 def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[DamperParameters]:
@@ -123,7 +119,8 @@ def damper_force(p: DamperParameters, mechanisms, t_s, command, x_m, v_m_s) -> n
         field_force = p.saturation_force_N * np.tanh(field_force / p.saturation_force_N)
     shape = _dahl(x, v, p.preyield_displacement_m) if "hysteresis" in mechanisms else np.tanh(v / p.smoothing_speed_m_s)
     if "speed_dependent_viscous" in mechanisms:
-        viscous = p.viscous_N_s_m * p.reference_speed_m_s * np.sign(v) * (np.abs(v) / p.reference_speed_m_s) ** p.flow_index
+        speed_ratio = np.abs(v) / p.reference_speed_m_s
+        viscous = p.viscous_N_s_m * p.reference_speed_m_s * np.sign(v) * speed_ratio**p.flow_index
     else:
         viscous = p.viscous_N_s_m * v
     force = viscous + (p.yield_force_N + field_force) * shape + p.force_offset_N

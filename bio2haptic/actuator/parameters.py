@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kernel.parameters import ParameterLibrary, ParameterSet, parse_parameter_table
-from kernel.validation import ParameterError, check_positive, check_range
+from kernel.validation import ParameterError, bounded, check_bounds, check_range
 
 ACTUATOR_SETS = ParameterLibrary(Path(__file__).with_name("parameters"), "actuator parameter set")
 
@@ -16,91 +16,50 @@ ACTUATOR_SETS = ParameterLibrary(Path(__file__).with_name("parameters"), "actuat
 class ActuatorParameters:
     """The physical chain of the knob (see ``docs/actuator-model.md`` for the equations)."""
 
-    supply_voltage_V: float
-    coil_turns: float
-    coil_resistance_20C_ohm: float
-    copper_temperature_coefficient_1_K: float
-    coil_inductance_H: float
-    eddy_time_s: float
-    hysteresis_share: float
-    hysteresis_threshold_A: float
-    hysteresis_rate_time_s: float
-    saturation_ampere_turns: float
-    gap_field_saturation_T: float
-    yield_stress_at_reference_Pa: float
-    reference_field_T: float
-    yield_stress_exponent: float
-    gap_count: float
-    gap_m: float
-    disk_inner_radius_m: float
+    supply_voltage_V: float = bounded("supply voltage", "V", 0.0, 100.0)
+    coil_turns: float = bounded("coil turns", "-", 0.0, 1e5)
+    coil_resistance_20C_ohm: float = bounded("coil resistance at 20 C", "ohm", 0.0, 1e4)
+    copper_temperature_coefficient_1_K: float = bounded("copper temperature coefficient", "1/K", 0.0, 0.01,
+                                                        low_inclusive=True)
+    coil_inductance_H: float = bounded("coil inductance", "H", 0.0, 100.0)
+    eddy_time_s: float = bounded("eddy-current time constant", "s", 0.0, 1.0)
+    hysteresis_share: float = bounded("hysteresis share", "-", 0.0, 1.0, low_inclusive=True, high_inclusive=False)
+    hysteresis_threshold_A: float = bounded("hysteresis threshold", "A", 0.0, 10.0)
+    hysteresis_rate_time_s: float = bounded("hysteresis rate time", "s", 0.0, 10.0, low_inclusive=True)
+    saturation_ampere_turns: float = bounded("saturation magnetomotive force", "A-turns", 0.0, 1e6)
+    gap_field_saturation_T: float = bounded("gap field at saturation", "T", 0.0, 3.0)
+    yield_stress_at_reference_Pa: float = bounded("yield stress at the reference field", "Pa", 0.0, 2e5)
+    reference_field_T: float = bounded("reference field", "T", 0.0, 3.0)
+    yield_stress_exponent: float = bounded("yield-stress exponent", "-", 0.0, 4.0)
+    gap_count: float = bounded("gap count", "-", 0.0, 100.0)
+    gap_m: float = bounded("gap", "m", 0.0, 0.01)
+    disk_inner_radius_m: float = bounded("disk inner radius", "m", 0.0, 0.5)
     disk_outer_radius_m: float
-    fluid_viscosity_40C_Pa_s: float
-    viscosity_temperature_coefficient_1_K: float
-    seal_torque_Nmm: float
-    speed_smoothing_rad_s: float
-    fluid_response_time_s: float
-    ambient_temperature_C: float
-    coil_heat_capacity_J_K: float
-    coil_to_housing_K_W: float
-    housing_heat_capacity_J_K: float
-    housing_to_ambient_K_W: float
-    sensor_bandwidth_Hz: float
-    sensor_noise_Nmm: float
-    sensor_resolution_Nmm: float
-    sensor_delay_s: float
-    drive_speed_rad_s: float
-    runout_torque_share: float
-    seal_ripple_Nmm: float
-    drive_speed_ripple_share: float
-    driver_dead_time_s: float
-    duty_resolution: float
+    fluid_viscosity_40C_Pa_s: float = bounded("fluid viscosity at 40 C", "Pa s", 0.0, 100.0)
+    viscosity_temperature_coefficient_1_K: float = bounded("viscosity temperature coefficient", "1/K", -0.2,
+                                                           0.0, low_inclusive=True)
+    seal_torque_Nmm: float = bounded("seal torque", "N mm", 0.0, 1e4, low_inclusive=True)
+    speed_smoothing_rad_s: float = bounded("speed smoothing", "rad/s", 0.0, 100.0)
+    fluid_response_time_s: float = bounded("fluid response time", "s", 0.0, 1.0)
+    ambient_temperature_C: float = bounded("ambient temperature", "C", -40.0, 80.0)
+    coil_heat_capacity_J_K: float = bounded("coil heat capacity", "J/K", 0.0, 1e6)
+    coil_to_housing_K_W: float = bounded("coil-to-housing resistance", "K/W", 0.0, 1e3)
+    housing_heat_capacity_J_K: float = bounded("housing heat capacity", "J/K", 0.0, 1e7)
+    housing_to_ambient_K_W: float = bounded("housing-to-ambient resistance", "K/W", 0.0, 1e3)
+    sensor_bandwidth_Hz: float = bounded("sensor bandwidth", "Hz", 0.0, 1e5)
+    sensor_noise_Nmm: float = bounded("sensor noise", "N mm", 0.0, 100.0, low_inclusive=True)
+    sensor_resolution_Nmm: float = bounded("sensor resolution", "N mm", 0.0, 100.0)
+    sensor_delay_s: float = bounded("sensor delay", "s", 0.0, 0.05, low_inclusive=True)
+    drive_speed_rad_s: float = bounded("drive speed", "rad/s", 0.0, 1e3)
+    runout_torque_share: float = bounded("run-out torque share", "-", 0.0, 0.5, low_inclusive=True)
+    seal_ripple_Nmm: float = bounded("seal ripple", "N mm", 0.0, 100.0, low_inclusive=True)
+    drive_speed_ripple_share: float = bounded("drive speed ripple share", "-", 0.0, 0.5, low_inclusive=True)
+    driver_dead_time_s: float = bounded("driver dead time", "s", 0.0, 1e-3, low_inclusive=True)
+    duty_resolution: float = bounded("duty resolution", "-", 0.0, 0.1)
 
     def __post_init__(self) -> None:
-        positive = [
-            ("supply voltage", self.supply_voltage_V, "V", 100.0),
-            ("coil turns", self.coil_turns, "-", 1e5),
-            ("coil resistance at 20 C", self.coil_resistance_20C_ohm, "ohm", 1e4),
-            ("coil inductance", self.coil_inductance_H, "H", 100.0),
-            ("eddy-current time constant", self.eddy_time_s, "s", 1.0),
-            ("hysteresis threshold", self.hysteresis_threshold_A, "A", 10.0),
-            ("saturation magnetomotive force", self.saturation_ampere_turns, "A-turns", 1e6),
-            ("gap field at saturation", self.gap_field_saturation_T, "T", 3.0),
-            ("yield stress at the reference field", self.yield_stress_at_reference_Pa, "Pa", 2e5),
-            ("reference field", self.reference_field_T, "T", 3.0),
-            ("yield-stress exponent", self.yield_stress_exponent, "-", 4.0),
-            ("gap count", self.gap_count, "-", 100.0),
-            ("gap", self.gap_m, "m", 0.01),
-            ("disk inner radius", self.disk_inner_radius_m, "m", 0.5),
-            ("fluid viscosity at 40 C", self.fluid_viscosity_40C_Pa_s, "Pa s", 100.0),
-            ("speed smoothing", self.speed_smoothing_rad_s, "rad/s", 100.0),
-            ("fluid response time", self.fluid_response_time_s, "s", 1.0),
-            ("coil heat capacity", self.coil_heat_capacity_J_K, "J/K", 1e6),
-            ("coil-to-housing resistance", self.coil_to_housing_K_W, "K/W", 1e3),
-            ("housing heat capacity", self.housing_heat_capacity_J_K, "J/K", 1e7),
-            ("housing-to-ambient resistance", self.housing_to_ambient_K_W, "K/W", 1e3),
-            ("sensor bandwidth", self.sensor_bandwidth_Hz, "Hz", 1e5),
-            ("sensor resolution", self.sensor_resolution_Nmm, "N mm", 100.0),
-        ]
-        for name, value, unit, high in positive:
-            check_positive(name, value, unit, high)
+        check_bounds(self)
         check_range("disk outer radius", self.disk_outer_radius_m, "m", self.disk_inner_radius_m, 0.5)
-        check_range("hysteresis share", self.hysteresis_share, "-", 0.0, 1.0, low_inclusive=True,
-                    high_inclusive=False)
-        check_range("copper temperature coefficient", self.copper_temperature_coefficient_1_K, "1/K", 0.0, 0.01,
-                    low_inclusive=True)
-        check_range("viscosity temperature coefficient", self.viscosity_temperature_coefficient_1_K, "1/K",
-                    -0.2, 0.0, low_inclusive=True, high_inclusive=True)
-        check_range("hysteresis rate time", self.hysteresis_rate_time_s, "s", 0.0, 10.0, low_inclusive=True)
-        check_range("seal torque", self.seal_torque_Nmm, "N mm", 0.0, 1e4, low_inclusive=True)
-        check_range("ambient temperature", self.ambient_temperature_C, "C", -40.0, 80.0)
-        check_range("sensor noise", self.sensor_noise_Nmm, "N mm", 0.0, 100.0, low_inclusive=True)
-        check_range("sensor delay", self.sensor_delay_s, "s", 0.0, 0.05, low_inclusive=True)
-        check_positive("drive speed", self.drive_speed_rad_s, "rad/s", 1e3)
-        check_range("run-out torque share", self.runout_torque_share, "-", 0.0, 0.5, low_inclusive=True)
-        check_range("seal ripple", self.seal_ripple_Nmm, "N mm", 0.0, 100.0, low_inclusive=True)
-        check_range("drive speed ripple share", self.drive_speed_ripple_share, "-", 0.0, 0.5, low_inclusive=True)
-        check_range("driver dead time", self.driver_dead_time_s, "s", 0.0, 1e-3, low_inclusive=True)
-        check_range("duty resolution", self.duty_resolution, "-", 0.0, 0.1, low_inclusive=False)
 
     @property
     def full_scale_current_A(self) -> float:

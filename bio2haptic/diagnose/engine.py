@@ -39,10 +39,10 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from kernel.validation import ParameterError
 
+from .fit import Model, Problem, free_parameters, to_unit
 from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording, averaged
 from .results import Candidate, Window
@@ -53,30 +53,10 @@ MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out misma
 MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
-HOLDOUT_BLOCKS = 8
-NOMINAL_EVALUATIONS = 120  # simulations for the nominal refit
 CANDIDATE_EVALUATIONS = 60  # for each candidate and start
 FAR_FACTOR = 2.0  # a refit that moves a parameter this far may be absorbing missing physics
 REFIT_ROUNDS = 2  # nominal refits from a winning candidate's values (see diagnose)
-FAILED = 1e9  # residual value where the model refuses the parameters
-EXPLORE_UNITS = (0.1, 0.3, 0.5, 0.7, 0.9)  # places in a new parameter's range tried before the fit
-FINITE_STEP = 1e-2  # of a parameter's (log) range: a step that spans the roughness of event-driven costs
-EVENT_SHARE = 0.7  # of a nominal refit's simulations spent on the events and shape (see Problem.fit)
-RESTARTS = 4  # least-squares runs, each from the last one's best point
 BOUND_UNITS = 0.01  # a refitted parameter this close to an end of its (log) range is at its bound
-
-
-@dataclass
-class Model:
-    mechanisms: frozenset
-    values: dict  # fitted values of the free parameters
-    offset: float
-    prediction: np.ndarray  # on the recording (gain and offset included)
-    rmse_fit: float
-    rmse_holdout: float
-    holdout_residual: np.ndarray
-    evaluations: int
-    gain: float = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,245 +78,6 @@ class Diagnosis:
     misfit: list = field(default_factory=list)  # reasons the nominal model does not suit it (verdict nominal_misfit)
     suggestion: str = ""
 
-
-def _free_parameters(subject, mechanisms):
-    free = {item.name: item for item in subject.free_nominal}
-    for name in sorted(mechanisms):
-        for item in subject.free_mechanism.get(name, ()):
-            free[item.name] = item
-    return list(free.values())
-
-
-VANISH_UNITS = 0.01  # the bottom 1 % of a vanishing parameter's range is 0: the term switched off
-
-
-def _to_unit(item, value):
-    """The parameter's place in its range, 0 at the low end and 1 at the high end (log or linear)."""
-    if getattr(item, "vanish", False) and value <= item.low:
-        return 0.0
-    if item.log:
-        return (np.log(value) - np.log(item.low)) / (np.log(item.high) - np.log(item.low))
-    return (value - item.low) / (item.high - item.low)
-
-
-def _from_unit(item, x):
-    if getattr(item, "vanish", False) and x <= VANISH_UNITS:
-        return 0.0
-    if item.log:
-        return float(np.exp(np.log(item.low) + x * (np.log(item.high) - np.log(item.low))))
-    return float(item.low + x * (item.high - item.low))
-
-
-def calibrate(measured, predicted, mask, gain_range=(1.0, 1.0)):
-    """Sensor gain and offset [unit of the recording] that best map ``predicted`` onto ``measured``.
-
-    Least squares over the samples of ``mask``, the gain clipped to ``gain_range`` (a
-    gain fixed at 1 leaves the offset alone: the mean error).
-    """
-    y, x = measured[mask], predicted[mask]
-    low, high = gain_range
-    gain = 1.0
-    if high > low:
-        spread = x - x.mean()
-        denominator = float(spread @ spread)
-        gain = float(np.clip((spread @ (y - y.mean())) / denominator, low, high)) if denominator > 0 else 1.0
-    return gain, float(np.mean(y - gain * x))
-
-
-class _Budget(Exception):
-    """The fit used up its simulations; the best point so far is kept."""
-
-
-class Problem:
-    """One recording (plus an optional held-out one) prepared for repeated simulation."""
-
-    def __init__(self, subject, recording: Recording, holdout: Recording | None):
-        self.subject = subject
-        self.recording = recording
-        self.measured = recording.table[recording.measured].to_numpy()
-        self.prepared = subject.prepare(recording)
-        if holdout is None:
-            blocks = np.arange(self.measured.size) * HOLDOUT_BLOCKS // self.measured.size
-            held = blocks % 2 == 1
-            self.fit_mask = recording.usable & ~held
-            self.holdout_mask = recording.usable & held
-            self.holdout = None
-        else:
-            self.fit_mask = recording.usable
-            self.holdout = (holdout, subject.prepare(holdout), holdout.table[holdout.measured].to_numpy())
-            self.holdout_mask = holdout.usable
-
-    @property
-    def holdout_t_s(self) -> np.ndarray:
-        """Times of the held-out samples (of the held-out recording, or of this one's held-out blocks)."""
-        recording = self.recording if self.holdout is None else self.holdout[0]
-        return recording.table["t_s"].to_numpy()[self.holdout_mask]
-
-    def simulate(self, values, mechanisms, prepared=None):
-        try:
-            predicted = self.subject.predict(values, mechanisms, prepared or self.prepared)
-        except (ParameterError, RuntimeError, ValueError, FloatingPointError):
-            return None
-        return predicted if np.all(np.isfinite(predicted)) else None
-
-    @property
-    def gain_range(self):
-        return getattr(self.subject, "gain_range", (1.0, 1.0))
-
-    def _error(self, predicted, mask):
-        """Residual on ``mask`` after the sensor's gain and offset (profiled out in closed form)."""
-        gain, offset = calibrate(self.measured, predicted, mask, self.gain_range)
-        return self.measured[mask] - gain * predicted[mask] - offset
-
-    def fit(self, mechanisms, start: dict, max_evaluations: int | None = None, hold: bool = False) -> Model:
-        """Least-squares fit of the free parameters of ``mechanisms`` from ``start``.
-
-        ``hold``: parameters marked ``in_candidates=False`` keep their ``start`` values
-        (a library mechanism's fit moves the nominal model's magnitudes, not its shape).
-        A subject with ``events_from_all`` has its shape and event parameters (a puncture
-        may fall in a held-out block) fitted on every usable sample first; the magnitudes
-        are then refitted on the fitted samples alone, the events held. Every candidate
-        shares those events, so the held-out comparison between them stays fair.
-        """
-        if max_evaluations is None:
-            max_evaluations = getattr(self.subject, "nominal_evaluations", NOMINAL_EVALUATIONS)
-        if not hold and getattr(self.subject, "events_from_all", False) and self.holdout is None:
-            first = int(EVENT_SHARE * max_evaluations)
-            shaped = self._fit(mechanisms, start, first, False, self.recording.usable)
-            return self._fit(mechanisms, shaped.values, max_evaluations - first, True, self.fit_mask)
-        return self._fit(mechanisms, start, max_evaluations, hold, self.fit_mask)
-
-    def _fit(self, mechanisms, start: dict, max_evaluations: int, hold: bool, mask) -> Model:
-        total = max_evaluations
-        free = _free_parameters(self.subject, mechanisms)
-        if hold:
-            free = [item for item in free if getattr(item, "in_candidates", True) or item.name not in start]
-        names = {item.name for item in free}
-        # a scan is over one parameter or a joint grid of several (a tuple of names)
-        scans = {key: scan for key, scan in self.subject.scans(self.prepared).items()
-                 if set(key if isinstance(key, tuple) else (key,)) <= names}
-        scanned = {name: refine for key, (_, refine) in scans.items()
-                   for name in (key if isinstance(key, tuple) else (key,))}
-        smooth = [item for item in free if scanned.get(item.name, True)]
-        fixed = {name: value for name, value in start.items() if name not in names}
-        values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))
-                  if not (getattr(item, "vanish", False) and start.get(item.name, 1.0) == 0.0) else 0.0
-                  for item in free}
-        values.update(fixed)
-        evaluations = 0
-        best = [np.inf, None]
-
-        def residual(x):
-            nonlocal evaluations
-            if evaluations >= max_evaluations:
-                raise _Budget
-            evaluations += 1
-            trial = dict(values, **{item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
-            predicted = self.simulate(trial, mechanisms)
-            if predicted is None:
-                return np.full(int(mask.sum()), FAILED)
-            error = self._error(predicted, mask)
-            cost = float(error @ error)
-            if cost < best[0]:
-                best[:] = [cost, np.array(x, dtype=float)]
-            return error
-
-        def solve(point, budget):
-            """Least squares from ``point``, restarted from its own result while that still helps.
-
-            Event-driven models (punctures) make the cost rough; the trust region then
-            stops early, and a restart with a fresh one goes on down the valley.
-            Returns (cost, values).
-            """
-            nonlocal max_evaluations
-            if not smooth:
-                return cost(point), point
-            max_evaluations = evaluations + budget
-            best[:] = [np.inf, None]
-            x = np.clip([_to_unit(item, point[item.name]) for item in smooth], 1e-6, 1.0 - 1e-6)
-            previous = np.inf
-            for _ in range(RESTARTS):
-                try:
-                    x = least_squares(residual, x, bounds=(0.0, 1.0), diff_step=FINITE_STEP, x_scale=1.0).x
-                except _Budget:
-                    x = best[1] if best[1] is not None else x
-                    break
-                if best[0] > (1.0 - 1e-3) * previous:
-                    break
-                previous = best[0]
-                x = best[1]
-            if best[1] is not None:
-                x = best[1]
-            found = dict(point, **{item.name: _from_unit(item, xi) for item, xi in zip(smooth, x)})
-            return best[0] if best[1] is not None else cost(found), found
-
-        def cost(trial):
-            simulated = self.simulate(trial, mechanisms)
-            if simulated is None:
-                return np.inf
-            error = self._error(simulated, mask)
-            return float(error @ error)
-
-        # Parameters that move events (a puncture depth, a delay of whole periods) have no
-        # useful derivative: they are scanned first, then refined with the rest if smooth.
-        # A fit that starts from fitted values scans only its new parameters.
-        ranked = []  # the points of the last joint scan, best first, for the multi-start
-        for key, (options, _) in scans.items():
-            group = key if isinstance(key, tuple) else (key,)
-            if set(group) & set(start) or len(options) == 0:
-                continue
-            trials = [dict(zip(group, np.atleast_1d(option).astype(float))) for option in options]
-            trials = [{name: float(np.clip(value, *_range(free, name))) for name, value in trial.items()}
-                      for trial in trials]
-            costs = [cost(dict(values, **trial)) for trial in trials]
-            order = np.argsort(costs)
-            ranked = [trials[i] for i in order if np.isfinite(costs[i])]
-            values.update(trials[int(order[0])])
-        # The parameters the start does not give (a new mechanism's) get a coarse scan over
-        # their range first, one at a time, so the local fit starts in the right basin.
-        for item in smooth:
-            if item.name in start or item.name in scanned:
-                continue
-            options = [values[item.name]] + [_from_unit(item, x) for x in EXPLORE_UNITS]
-            costs = [cost(dict(values, **{item.name: option})) for option in options]
-            values[item.name] = float(options[int(np.argmin(costs))])
-        # Multi-start: the best few points of the last joint scan are each refined on a share of
-        # the budget, and the best result then goes on with what is left.
-        starts = [values]
-        if not start and getattr(self.subject, "starts", 1) > 1 and len(ranked) > 1:
-            starts = [values] + [dict(values, **point) for point in ranked[1:self.subject.starts]]
-        if len(starts) > 1:
-            share = max(1, total // (2 * len(starts)))
-            results = [solve(point, share) for point in starts]
-            _, values = min(results, key=lambda result: result[0])
-        _, values = solve(values, max(1, total - evaluations))
-        return self._model(frozenset(mechanisms), values, evaluations)
-
-    def _model(self, mechanisms, values, evaluations) -> Model:
-        predicted = self.simulate(values, mechanisms)
-        if predicted is None:
-            raise ParameterError(f"the model with {sorted(mechanisms) or 'no mechanisms'} cannot simulate this "
-                                 "recording with its fitted parameters")
-        gain, offset = calibrate(self.measured, predicted, self.fit_mask, self.gain_range)
-        prediction = gain * predicted + offset
-        rmse_fit = float(np.sqrt(np.mean((self.measured - prediction)[self.fit_mask] ** 2)))
-        if self.holdout is None:
-            held = (self.measured - prediction)[self.holdout_mask]
-        else:
-            recording, prepared, measured = self.holdout
-            other = self.simulate(values, mechanisms, prepared)
-            if other is None:
-                held = np.full(int(self.holdout_mask.sum()), np.inf)
-            else:  # the held-out recording has its own sensor zero (same sensor, same gain)
-                error = (measured - gain * other)[self.holdout_mask]
-                held = error - np.mean(error)
-        rmse_holdout = float(np.sqrt(np.mean(held**2)))
-        return Model(mechanisms, values, offset, prediction, rmse_fit, rmse_holdout, held, evaluations, gain)
-
-
-def _range(free, name):
-    item = next(item for item in free if item.name == name)
-    return item.low, item.high
 
 
 def evidence_nats(reference: Model, candidate: Model, noise: tuple[float, float]) -> float:
@@ -442,7 +183,7 @@ def _bound_ends(subject, model: Model) -> list:
     for item in subject.free_nominal:
         if not getattr(item, "gated", True) or item.name not in model.values:
             continue
-        place = _to_unit(item, model.values[item.name])
+        place = to_unit(item, model.values[item.name])
         if place <= BOUND_UNITS and not getattr(item, "vanish", False):
             found.append((item, "lower"))
         elif place >= 1.0 - BOUND_UNITS:
@@ -624,7 +365,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         fits = [problem.fit(nominal | {mechanism}, start, CANDIDATE_EVALUATIONS, hold=True) for start in starts]
         fitted.append(min(fits, key=lambda model: model.rmse_fit))
     noise = _noise([baseline, *fitted])
-    nominal_names = {item.name for item in _free_parameters(subject, nominal)}
+    nominal_names = {item.name for item in free_parameters(subject, nominal)}
     candidates = []
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too

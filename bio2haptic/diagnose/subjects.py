@@ -27,11 +27,12 @@ from bio2haptic.actuator.parameters import ActuatorParameters, load_actuator_par
 from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
 from bio2haptic.kinds import KINDS, kind_named
 from tissue_models.infusion import InfusionModel, InfusionParameters
-from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters, stick_times
+from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters
 from tissue_models.parameter_sets import load_parameter_set
 from tissue_models.schedules import FlowSchedule
 from kernel.validation import ParameterError
 
+from .needle_events import deflection_at, event_options, simulation_samples
 from .recording import Recording
 
 
@@ -136,11 +137,6 @@ class InfusionSubject(Subject):
 # -- needle -----------------------------------------------------------------------------
 MEMBRANE_START_DIMPLING_M = 1e-3
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
-HOLD_TIME_STEP = 0.02  # while the needle is still, one simulated sample per 2 % of the time it has been still
-EVENT_DROP_DEPTH_M = 0.5e-3  # a puncture is looked for as a force drop within this much further travel
-EVENT_CANDIDATES = 3  # force drops tried as the puncture, plus "no puncture"
-LINEAR_SHARES = (0.15, 0.85)
-SCAN_MAXWELL_N_M2 = 300.0  # a viscous contact branch too weak to move the puncture, from where the fit can grow it  # contact shapes tried in the event scan: mostly quadratic, mostly linear
 
 # Bounds of the needle's nominal refit: physical ranges spanning the tissues a needle recording
 # may come from (brain, liver, phantoms, porcine tissue), not one parameter set's neighbourhood.
@@ -185,85 +181,6 @@ MEMBRANE_FIELDS = ("rupture_force_N", "puncture_depth_m", "contact_linear_share"
 LAYER_FAMILIES = ("cutting_force_N", "friction_N_m", "viscous_friction_N_s_m2")  # one value, the layers' ratios kept
 
 
-def simulation_samples(t_s: np.ndarray, z_m: np.ndarray, stick_speed_m_s: float) -> np.ndarray:
-    """Indices of the samples a needle simulation needs: every one while moving, few while still.
-
-    While the needle is still, the model's state follows closed forms of the time since it
-    stopped (Prony relaxation, Maxwell decay e^(−dt/τ)), so a long step is exact there and
-    the force in between is interpolated; samples around every start and stop are kept.
-    """
-    dt = np.diff(t_s, prepend=t_s[0] - (t_s[1] - t_s[0]))
-    moving = np.abs(np.diff(z_m, prepend=z_m[0])) / dt > stick_speed_m_s
-    still_s = stick_times(moving, dt)
-    stage = np.floor(np.log1p(still_s / dt.min()) / np.log1p(HOLD_TIME_STEP))
-    keep = moving | np.r_[moving[1:], True] | np.r_[True, stage[1:] != stage[:-1]]
-    return np.flatnonzero(keep)
-
-
-def _deflection_at(force_N, a1, a2):
-    """Deflection δ [m] at which a1·δ + a2·δ² reaches ``force_N``."""
-    if a2 <= 0.0:
-        return force_N / a1
-    return (-a1 + np.sqrt(a1 * a1 + 4.0 * a2 * force_N)) / (2.0 * a2)
-
-
-def event_options(t_s, z_m, force_N, stick_speed_m_s) -> list:
-    """Starting points of the event scan, read off the recording (global, before any local fit).
-
-    Candidate punctures are the largest force drops while the needle advances (and "no
-    puncture"); candidate contact onsets are where the force first leaves its level at the
-    start of the insertion by 3 noise levels or by 10 % / 40 % of the puncture force, or
-    where the needle starts to move. Cutting force and friction per length come from a line
-    F = F_cut + C·(z − z_onset) through the advancing samples after the puncture.
-    The contact's viscous branch and the rupture's speed dependence start (almost) off, so
-    the polynomial alone puts the puncture where the recording shows it.
-    Returns tuples (onset, puncture depth, rupture force, linear share, cutting, friction,
-    Maxwell stiffness, rupture speed exponent).
-    """
-    v = np.gradient(z_m, t_s)
-    inserting = np.flatnonzero(v > stick_speed_m_s)
-    if inserting.size < 10:
-        return []
-    zi, fi = z_m[inserting], force_N[inserting]
-    level = float(np.median(fi[: max(3, inserting.size // 50)]))
-    noise = 1.4826 * float(np.median(np.abs(np.diff(fi) - np.median(np.diff(fi))))) / np.sqrt(2.0) or 1e-6
-    drops = np.zeros(zi.size)
-    for k in range(zi.size):  # the drop within the next EVENT_DROP_DEPTH_M of travel
-        ahead = (zi >= zi[k]) & (zi <= zi[k] + EVENT_DROP_DEPTH_M) & (np.arange(zi.size) > k)
-        if ahead.any():
-            drops[k] = fi[k] - fi[ahead].min()
-    punctures = []
-    for k in np.argsort(-drops):
-        if drops[k] < 3.0 * noise or len(punctures) >= EVENT_CANDIDATES:
-            break
-        if all(abs(zi[k] - zi[j]) > 1e-3 for j in punctures):
-            punctures.append(int(k))
-    options = []
-    for k in [*punctures, None]:
-        if k is None:  # no puncture: the contact spring all the way (a rupture force above the peak)
-            z_puncture, peak = float(zi.max()) + 1e-3, float(fi.max() - level)
-        else:
-            z_puncture, peak = float(zi[k]), float(fi[k] - level)
-        peak = max(peak, 3.0 * noise, 1e-3)
-        before = np.arange(zi.size) < (k if k is not None else zi.size)
-        onsets = {float(zi[0])}
-        for threshold in (3.0 * noise, 0.1 * peak, 0.4 * peak):
-            above = np.flatnonzero(before & (fi - level > threshold))
-            if above.size:
-                onsets.add(float(zi[above[0]]))
-        after = (~before) & (zi > z_puncture + EVENT_DROP_DEPTH_M)
-        for onset in sorted(onsets):
-            if z_puncture - onset < 1e-4:
-                continue
-            cutting, friction = 0.1 * peak, 0.1 * peak / max(z_puncture - onset, 1e-3)
-            if after.sum() >= 5:
-                slope, intercept = np.polyfit(zi[after] - onset, fi[after] - level, 1)
-                cutting, friction = max(float(intercept), 1e-4), max(float(slope), 1e-3)
-            for share in LINEAR_SHARES:
-                options.append((onset, z_puncture - onset, peak, share, cutting, friction, SCAN_MAXWELL_N_M2, 0.0))
-    return options
-
-
 class NeedleSubject(Subject):
     """The needle model as a diagnosis sees it.
 
@@ -291,7 +208,7 @@ class NeedleSubject(Subject):
         self._membrane = next((i for i, layer in enumerate(layers) if layer.has_membrane), 0)
         first = layers[self._membrane]
         if first.has_membrane:
-            depth = _deflection_at(first.rupture_force_N, first.stiffness_a1_N_m, first.stiffness_a2_N_m2)
+            depth = deflection_at(first.rupture_force_N, first.stiffness_a1_N_m, first.stiffness_a2_N_m2)
             share = first.stiffness_a1_N_m * depth / first.rupture_force_N
         else:  # a set without a membrane: the first layer gets one, starting as a soft 2 mm dimple
             depth, share = 2e-3, 0.5

@@ -1,0 +1,94 @@
+"""A needle recording's events, read off the recording before any fit: where the tissue is
+touched, where it is punctured and with what force, and which samples a simulation needs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tissue_models.needle import stick_times
+
+HOLD_TIME_STEP = 0.02  # while the needle is still, one simulated sample per 2 % of the time it has been still
+EVENT_DROP_DEPTH_M = 0.5e-3  # a puncture is looked for as a force drop within this much further travel
+EVENT_CANDIDATES = 3  # force drops tried as the puncture, plus "no puncture"
+LINEAR_SHARES = (0.15, 0.85)  # contact shapes tried in the event scan: mostly quadratic, mostly linear
+SCAN_MAXWELL_N_M2 = 300.0  # a viscous contact branch too weak to move the puncture, from where the fit can grow it
+
+
+def simulation_samples(t_s: np.ndarray, z_m: np.ndarray, stick_speed_m_s: float) -> np.ndarray:
+    """Indices of the samples a needle simulation needs: every one while moving, few while still.
+
+    While the needle is still, the model's state follows closed forms of the time since it
+    stopped (Prony relaxation, Maxwell decay e^(−dt/τ)), so a long step is exact there and
+    the force in between is interpolated; samples around every start and stop are kept.
+    """
+    dt = np.diff(t_s, prepend=t_s[0] - (t_s[1] - t_s[0]))
+    moving = np.abs(np.diff(z_m, prepend=z_m[0])) / dt > stick_speed_m_s
+    still_s = stick_times(moving, dt)
+    stage = np.floor(np.log1p(still_s / dt.min()) / np.log1p(HOLD_TIME_STEP))
+    keep = moving | np.r_[moving[1:], True] | np.r_[True, stage[1:] != stage[:-1]]
+    return np.flatnonzero(keep)
+
+
+def deflection_at(force_N, a1, a2):
+    """Deflection δ [m] at which a1·δ + a2·δ² reaches ``force_N``."""
+    if a2 <= 0.0:
+        return force_N / a1
+    return (-a1 + np.sqrt(a1 * a1 + 4.0 * a2 * force_N)) / (2.0 * a2)
+
+
+def event_options(t_s, z_m, force_N, stick_speed_m_s) -> list:
+    """Starting points of the event scan, read off the recording (global, before any local fit).
+
+    Candidate punctures are the largest force drops while the needle advances (and "no
+    puncture"); candidate contact onsets are where the force first leaves its level at the
+    start of the insertion by 3 noise levels or by 10 % / 40 % of the puncture force, or
+    where the needle starts to move. Cutting force and friction per length come from a line
+    F = F_cut + C·(z − z_onset) through the advancing samples after the puncture.
+    The contact's viscous branch and the rupture's speed dependence start (almost) off, so
+    the polynomial alone puts the puncture where the recording shows it.
+    Returns tuples (onset, puncture depth, rupture force, linear share, cutting, friction,
+    Maxwell stiffness, rupture speed exponent).
+    """
+    v = np.gradient(z_m, t_s)
+    inserting = np.flatnonzero(v > stick_speed_m_s)
+    if inserting.size < 10:
+        return []
+    zi, fi = z_m[inserting], force_N[inserting]
+    level = float(np.median(fi[: max(3, inserting.size // 50)]))
+    noise = 1.4826 * float(np.median(np.abs(np.diff(fi) - np.median(np.diff(fi))))) / np.sqrt(2.0) or 1e-6
+    drops = np.zeros(zi.size)
+    for k in range(zi.size):  # the drop within the next EVENT_DROP_DEPTH_M of travel
+        ahead = (zi >= zi[k]) & (zi <= zi[k] + EVENT_DROP_DEPTH_M) & (np.arange(zi.size) > k)
+        if ahead.any():
+            drops[k] = fi[k] - fi[ahead].min()
+    punctures = []
+    for k in np.argsort(-drops):
+        if drops[k] < 3.0 * noise or len(punctures) >= EVENT_CANDIDATES:
+            break
+        if all(abs(zi[k] - zi[j]) > 1e-3 for j in punctures):
+            punctures.append(int(k))
+    options = []
+    for k in [*punctures, None]:
+        if k is None:  # no puncture: the contact spring all the way (a rupture force above the peak)
+            z_puncture, peak = float(zi.max()) + 1e-3, float(fi.max() - level)
+        else:
+            z_puncture, peak = float(zi[k]), float(fi[k] - level)
+        peak = max(peak, 3.0 * noise, 1e-3)
+        before = np.arange(zi.size) < (k if k is not None else zi.size)
+        onsets = {float(zi[0])}
+        for threshold in (3.0 * noise, 0.1 * peak, 0.4 * peak):
+            above = np.flatnonzero(before & (fi - level > threshold))
+            if above.size:
+                onsets.add(float(zi[above[0]]))
+        after = (~before) & (zi > z_puncture + EVENT_DROP_DEPTH_M)
+        for onset in sorted(onsets):
+            if z_puncture - onset < 1e-4:
+                continue
+            cutting, friction = 0.1 * peak, 0.1 * peak / max(z_puncture - onset, 1e-3)
+            if after.sum() >= 5:
+                slope, intercept = np.polyfit(zi[after] - onset, fi[after] - level, 1)
+                cutting, friction = max(float(intercept), 1e-4), max(float(slope), 1e-3)
+            for share in LINEAR_SHARES:
+                options.append((onset, z_puncture - onset, peak, share, cutting, friction, SCAN_MAXWELL_N_M2, 0.0))
+    return options
