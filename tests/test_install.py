@@ -23,7 +23,7 @@ import pandas as pd
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("pyproject.toml", "README.md", "LICENSE", "bio2haptic", "tissue_models", "cases")
+SOURCES = ("pyproject.toml", "README.md", "LICENSE", "kernel", "tissue_models", "bio2haptic", "cases")
 VERSION = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]["version"]
 LIBRARY = sorted(path.stem for path in (ROOT / "cases").glob("*.toml"))
 

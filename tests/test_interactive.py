@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bio2haptic import cli, pipeline
+from bio2haptic import cli, tissue
 from bio2haptic.cases import load_case
 from bio2haptic.interactive import play
 from bio2haptic.interactive.operator import PARAMETER_DIR, load_operator
@@ -167,4 +167,4 @@ def test_the_interactive_step_needs_physical_scaling(case):
     normalized = dataclasses.replace(case, scaling={"mode": "normalized"})
     with pytest.raises(ParameterError, match="physical force scaling"):
         play.interactive_needle(normalized)
-    assert pipeline.case_scaling(case).mode == "physical"
+    assert tissue.case_scaling(case).mode == "physical"

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.client import stream
@@ -71,7 +71,7 @@ def test_keys_are_handled_like_ssh_private_keys(tmp_path):
 
 @pytest.fixture(scope="module")
 def knob():
-    return pipeline.knob()
+    return load_knob()
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S, RigCore
@@ -240,7 +240,7 @@ def test_at_most_four_hellos_are_answered_per_period_by_both(lib):
 
 
 def test_the_exported_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib):
-    plant_model, parameters, tables = pipeline.knob()
+    plant_model, parameters, tables = load_knob()
     hhc = make_controller("hhc", parameters, tables)
     rigs = Twin(RigCore(KEY, CompiledController(hhc), secret=SECRET), CRig(lib, KEY, SECRET, controller="hhc"),
                 exact=False, atol=1e-9)

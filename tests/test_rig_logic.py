@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bio2haptic import pipeline
+from bio2haptic.knob import load_knob
 from bio2haptic.loop import ClosedLoop, make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S
@@ -21,7 +21,7 @@ SINE = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.0, 1e-3))  # sta
 
 @pytest.fixture(scope="module")
 def knob():
-    return pipeline.knob()
+    return load_knob()
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,7 @@ def hhc(knob):
 
 
 def settled_link(knob, hhc, network=None, seed=3):
-    link = VirtualLink(SimulatedRig(KEY, hhc, knob[0], seed=seed, log_duty=True), network)
+    link = VirtualLink(SimulatedRig(KEY, hhc, knob.plant, seed=seed, log_duty=True), network)
     link.run(0.25)  # the plant settles at zero duty, as the offline loop's does
     return link
 
@@ -67,7 +67,7 @@ def handshake(link):
 
 
 def test_a_stream_records_every_sample_and_matches_the_offline_loop(knob, hhc):
-    plant = knob[0]
+    plant = knob.plant
     link = settled_link(knob, hhc)
     host = recorded_host(SINE)
     link.stream(host)
