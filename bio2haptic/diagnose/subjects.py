@@ -20,6 +20,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from scipy.integrate import cumulative_trapezoid
 
 from bio2haptic.actuator import damper
@@ -30,7 +31,8 @@ from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters
 from tissue_models.parameter_sets import load_parameter_set
 from tissue_models.schedules import FlowSchedule
-from kernel.validation import ParameterError
+from kernel.simulation import SimulationResult
+from kernel.validation import ParameterError, check_increasing
 
 from .needle_events import deflection_at, event_options, simulation_samples
 from .recording import Recording
@@ -75,6 +77,24 @@ class Subject:
     def base(self) -> frozenset:
         """The formulation a diagnosis starts from: every library mechanism off."""
         return self.catalogue.base
+
+    def simulate(self, inputs: pd.DataFrame, values: dict | None = None, mechanisms=None) -> SimulationResult:
+        """The prediction of the kind's measured column for a table of inputs (a :class:`kernel.simulation.Simulator`).
+
+        ``inputs`` has the recording's columns (the measured one may be left out);
+        ``mechanisms`` defaults to the nominal model's, ``values`` to the parameter set's.
+        """
+        kind = KINDS[self.kind]
+        missing = [name for name in kind.required if name not in (kind.measured, *inputs.columns)]
+        missing += [" or ".join(group) for group in kind.alternatives if not set(group) & set(inputs.columns)]
+        if missing:
+            raise ParameterError(f"{self.kind} inputs need column(s) {missing}; have {list(inputs.columns)}")
+        check_increasing("inputs' time t_s", inputs["t_s"].to_numpy(), "s")
+        table = inputs.reset_index(drop=True).assign(**{kind.measured: 0.0})  # what a recording would measure
+        recording = Recording(self.kind, table, None, np.ones(len(table), dtype=bool))
+        mechanisms = self.catalogue.check(self.catalogue.nominal if mechanisms is None else mechanisms)
+        prediction = self.predict(dict(values or {}), mechanisms, self.prepare(recording))
+        return SimulationResult({"t_s": recording.table["t_s"].to_numpy(), kind.measured: prediction})
 
     def parameters_with(self, values: dict):
         """The subject's parameter set with fitted ``values`` (checked like any parameter set)."""
