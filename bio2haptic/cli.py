@@ -448,7 +448,7 @@ def _diagnose(args: argparse.Namespace) -> None:
     if args.figure is not None:
         check_figure_path(args.figure)
     io.refuse_overwrite(outputs, args.force)  # before the work, not after it
-    d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout_path=args.holdout,
+    d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout=args.holdout,
                       progress=lambda message: print(f"  {message} ...", file=sys.stderr, flush=True))
     for warning in d.warnings:
         print(f"warning         {warning}")

@@ -44,6 +44,22 @@ class Rendering:
     loop_columns: tuple[str, ...]  # the closed_loop.csv columns: the plant's and the controller's
     files: tuple[Path, ...]
 
+    def to_pandas(self) -> pd.DataFrame:
+        """Per 1 kHz sample: the reference (tissue signal, torque reference, phase) beside the closed loop."""
+        return _reference_table(self).join(self.closed_loop[list(self.loop_columns)].drop(columns=["t_s", "T_ref_Nmm"]))
+
+    def plot(self, path: str | Path) -> Path:
+        """The rendering's figure (tissue signal, reference and rendered torque, error) written to ``path``."""
+        path = plots.check_figure_path(path)
+        with atomic.outputs() as staging:
+            plots.render_figure(staging.file(path), self.case, self.tissue, self.reference, self.closed_loop,
+                                self.checks)
+        return path
+
+    def write(self, out_dir: str | Path, *, force: bool = False) -> "Rendering":
+        """:func:`write`: the four files into ``out_dir``."""
+        return write(self, out_dir, force=force)
+
 
 def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
@@ -136,18 +152,24 @@ def _report(case, controller, tissue, reference, run, checks, bandwidth, seconds
     }
 
 
-def _write(out_dir: Path, rendering: Rendering) -> None:
-    """The four files of a rendering into ``out_dir`` (a staging folder)."""
-    case, tissue, reference, run = rendering.case, rendering.tissue, rendering.reference, rendering.closed_loop
+def _reference_table(rendering: Rendering) -> pd.DataFrame:
+    """reference.csv: playback and model time, the tissue signal resampled to 1 kHz, the torque reference."""
+    tissue, reference = rendering.tissue, rendering.reference
     columns = {"t_s": reference.t_s, "model_t_s": reference.model_t_s}
-    if case.kind == "needle":
+    if rendering.case.kind == "needle":
         columns["F_N"] = np.interp(reference.model_t_s, tissue.t_s, tissue.force_N)
     else:
         columns["p_Pa"] = np.interp(reference.model_t_s, tissue.t_s, tissue.pressure_Pa)
         if tissue.force_N is not None:
             columns["F_N"] = np.interp(reference.model_t_s, tissue.t_s, tissue.force_N)
     columns.update(T_ref_Nmm=reference.torque_Nmm, phase=reference.phase)
-    io.write_csv(out_dir / "reference.csv", pd.DataFrame(columns))
+    return pd.DataFrame(columns)
+
+
+def _write(out_dir: Path, rendering: Rendering) -> None:
+    """The four files of a rendering into ``out_dir`` (a staging folder)."""
+    case, tissue, reference, run = rendering.case, rendering.tissue, rendering.reference, rendering.closed_loop
+    io.write_csv(out_dir / "reference.csv", _reference_table(rendering))
     io.write_csv(out_dir / "closed_loop.csv", run[list(rendering.loop_columns)])
     (out_dir / "report.json").write_text(json.dumps(rendering.report, indent=2))
     plots.render_figure(out_dir / "figure.png", case, tissue, reference, run, rendering.checks)

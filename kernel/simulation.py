@@ -35,3 +35,14 @@ class Simulator(Protocol):
                  mechanisms: Iterable[str] | None = None) -> SimulationResult:
         """The model's prediction for ``inputs`` (a DataFrame) with ``values`` set and ``mechanisms`` on."""
         ...
+
+
+class SeriesResult:
+    """For result dataclasses sampled on ``t_s``: :meth:`to_pandas` gives one column per ``SERIES`` field."""
+
+    SERIES: tuple[str, ...] = ()
+
+    def to_pandas(self):
+        import pandas as pd
+
+        return pd.DataFrame({name: getattr(self, name) for name in ("t_s", *self.SERIES)})

@@ -41,3 +41,35 @@ def test_the_readme_example_renders(tmp_path):
     rendering = write(render(load_case("needle_fast"), load_knob("mrf_knob")), tmp_path / "out")
     assert [path.name for path in rendering.files] == ["reference.csv", "closed_loop.csv", "report.json", "figure.png"]
     assert all(path.stat().st_size > 0 for path in rendering.files)
+
+
+def test_results_are_tables(tmp_path):
+    """Renderings, model results and diagnoses give DataFrames; a rendering plots and writes itself."""
+    import numpy as np
+    import pandas as pd
+
+    from bio2haptic import load_case, load_knob, render, run_diagnosis
+    from tissue_models import FlowSchedule, InfusionModel, InfusionParameters, load_parameter_set
+
+    rendering = render(load_case("needle_fast"), load_knob())
+    table = rendering.to_pandas()
+    assert {"t_s", "model_t_s", "F_N", "T_ref_Nmm", "phase", "T_Nmm", "alpha"} <= set(table.columns)
+    assert len(table) == len(rendering.closed_loop)
+    assert rendering.plot(tmp_path / "figure.svg").stat().st_size > 0
+    with pytest.raises(ValueError, match="unknown format"):
+        rendering.plot(tmp_path / "figure.txt")
+
+    tissue = load_parameter_set("brain_white_matter", InfusionParameters).values
+    solved = InfusionModel(tissue).solve(FlowSchedule.constant(1e-10, infuse_s=600, relax_s=600))
+    assert list(solved.to_pandas().columns[:3]) == ["t_s", "flow_m3_s", "tip_pressure_Pa"]
+
+    t = np.linspace(0.0, 2.0, 2001)
+    x = 0.01 * np.sin(2.0 * np.pi * t)
+    from bio2haptic.actuator import damper
+    force = damper.damper_force(damper.load_damper_parameters().values, (), t, np.ones_like(t), x,
+                                np.gradient(x, t))
+    recording = pd.DataFrame({"t_s": t, "u_V": 1.0, "x_m": x,
+                              "F_N": force + np.random.default_rng(1).normal(0.0, 1.0, t.size)})
+    d = run_diagnosis(recording, kind="damper")
+    assert d.verdict == "none"
+    assert list(d.to_pandas().columns) == ["t_s", "phase", "measured", "nominal"]

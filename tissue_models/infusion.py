@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
+from kernel.simulation import SeriesResult
 from kernel.validation import Bounds, ParameterError, bounded, check_bounds, check_positive, check_range, store_floats
 
 from .permeability import LAWS, PermeabilityLaw
@@ -185,8 +186,11 @@ class RadialGrid:
 
 
 @dataclass(frozen=True, eq=False)
-class InfusionResult:
-    """Solution sampled at ``t_s``; volumes are cumulative from t = 0."""
+class InfusionResult(SeriesResult):
+    """Solution sampled at ``t_s``; volumes are cumulative from t = 0 (``to_pandas()``: one column each)."""
+
+    SERIES = ("flow_m3_s", "tip_pressure_Pa", "measured_pressure_Pa", "tip_dilatation", "infused_volume_m3",
+              "tissue_volume_m3", "cavity_volume_m3", "outflow_volume_m3", "line_volume_m3", "backflow_volume_m3")
 
     t_s: np.ndarray
     flow_m3_s: np.ndarray

@@ -42,6 +42,7 @@ import numpy as np
 
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.ops import CasadiMath, NumpyMath, PythonMath, RolledStep
+from kernel.simulation import SeriesResult
 from kernel.parameters import ParameterSet, check_keys, parse_meta, parse_values, table
 from kernel.validation import (ParameterError, bounded, check_bounds, check_increasing, check_positive, check_range,
                                store_floats)
@@ -523,7 +524,11 @@ class NeedleEvent:
 
 
 @dataclass(frozen=True, eq=False)
-class NeedleResult:
+class NeedleResult(SeriesResult):
+    """Force and phase sampled at ``t_s`` (``to_pandas()``: one column each); events as a tuple."""
+
+    SERIES = ("z_m", "velocity_m_s", "force_N", "measured_force_N", "phase", "contact_N", "tip_N", "friction_N")
+
     t_s: np.ndarray
     z_m: np.ndarray
     velocity_m_s: np.ndarray

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from kernel.ops import CasadiMath, PythonMath, RolledStep
+from kernel.simulation import SeriesResult
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.validation import ParameterError, check_finite, check_range
 
@@ -238,8 +239,10 @@ def check_duty(alpha) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class OpenLoopRun:
-    """An open-loop run sampled at the control rate."""
+class OpenLoopRun(SeriesResult):
+    """An open-loop run sampled at the control rate (``to_pandas()``: one column each)."""
+
+    SERIES = ("alpha", "omega_rad_s", "T_Nmm", "T_true_Nmm", "current_A", "field_T", "coil_C", "housing_C")
 
     t_s: np.ndarray
     alpha: np.ndarray

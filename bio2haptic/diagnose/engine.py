@@ -78,6 +78,16 @@ class Diagnosis:
     misfit: list = field(default_factory=list)  # reasons the nominal model does not suit it (verdict nominal_misfit)
     suggestion: str = ""
 
+    def to_pandas(self):
+        """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
+        import pandas as pd
+
+        columns = {"t_s": self.t_s, "phase": self.phase, "measured": self.measured,
+                   "nominal": self.baseline.prediction}
+        if self.improved is not None:
+            columns["improved"] = self.improved.prediction
+        return pd.DataFrame(columns)
+
 
 
 def evidence_nats(reference: Model, candidate: Model, noise: tuple[float, float]) -> float:

@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from bio2haptic.cases import load_case
 from bio2haptic import atomic
@@ -22,7 +23,7 @@ from tissue_models.needle import load_needle_parameters
 from kernel.validation import ParameterError
 
 from .engine import Diagnosis, diagnose
-from .recording import read_recording
+from .recording import check_recording, read_recording
 from .subjects import InfusionSubject, NeedleSubject, subject_for
 
 
@@ -38,16 +39,43 @@ def subject_from_case(name_or_path):
                          "or --kind")
 
 
-def run_diagnosis(recording_path, *, case=None, kind=None, holdout_path=None, progress=None) -> Diagnosis:
+def run_diagnosis(recording, *, case=None, kind=None, holdout=None, progress=None) -> Diagnosis:
+    """Diagnose a recording against a case's model or a kind's base model.
+
+    Parameters
+    ----------
+    recording : path or pandas.DataFrame
+        A CSV, TDMS or Parquet file, or a table, with unit-suffixed columns (docs/diagnosis.md).
+    case : str or path, optional
+        An infusion or needle case (name or TOML): its parameters and nominal mechanisms.
+    kind : str, optional
+        ``infusion``, ``needle``, ``actuator`` or ``damper``: the kind's base model.
+    holdout : path or pandas.DataFrame, optional
+        A second recording (another input) to score the candidates on.
+    progress : callable, optional
+        Called with one line of text per step.
+
+    Returns
+    -------
+    Diagnosis
+        The verdict, the mismatch windows, the candidates and the refitted models.
+    """
     if case is not None:
         subject, nominal = subject_from_case(case)
     elif kind is not None:
         subject, nominal = subject_for(kind), None
     else:
         raise ParameterError("give --case CASE or --kind infusion|needle|actuator|damper")
-    recording = read_recording(recording_path, subject.kind)
-    holdout = read_recording(holdout_path, subject.kind) if holdout_path else None
-    return diagnose(subject, recording, nominal_mechanisms=nominal, holdout=holdout, progress=progress)
+    recorded = _recording(recording, subject.kind)
+    held_out = _recording(holdout, subject.kind) if holdout is not None else None
+    return diagnose(subject, recorded, nominal_mechanisms=nominal, holdout=held_out, progress=progress)
+
+
+def _recording(source, kind: str):
+    """A recording from a file or a table."""
+    if isinstance(source, pd.DataFrame):
+        return check_recording(source, kind)
+    return read_recording(source, kind)
 
 
 def diagnosis_provenance(recording_path, *, case=None, holdout_path=None) -> dict:
