@@ -157,6 +157,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_diagnose_batch(commands)
     _add_sweep(commands)
     _add_mechanisms(commands)
+    _add_example_data(commands)
 
     study = commands.add_parser(
         "pwm-study",
@@ -486,6 +487,28 @@ OWN_INTERRUPT_HANDLING = ("stream", "rig-sim")
 COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
             "export-c": _export_c, "rig-sim": _rig_sim, "diagnose": _diagnose, "stream": _stream,
             "play": _play}
+
+
+# -- example-data: recordings made by the models, for the README's commands -----------------------
+def _add_example_data(commands) -> None:
+    examples = commands.add_parser(
+        "example-data", help="write example recordings made by the models (sweeps, infusion, damper) into a folder",
+        description="Small recordings made by the models with sensor noise, two of them with a mechanism the nominal "
+        "model leaves out, so identify, diagnose and diagnose-batch can be tried as the README shows. The folder's "
+        "README.txt says what each file is.")
+    examples.add_argument("folder", type=Path, help="where to write them (created)")
+    examples.add_argument("--force", action="store_true", help="overwrite existing files")
+
+
+def _example_data(args: argparse.Namespace) -> None:
+    from .example_data import write_example_data
+
+    files = write_example_data(args.folder, force=args.force)
+    print(f"wrote           {len(files)} files in {args.folder}: {', '.join(path.name for path in files)}")
+    print(f"see             {args.folder / 'README.txt'}")
+
+
+COMMANDS["example-data"] = _example_data
 
 
 # -- mechanisms: every model's switchable physics, as its module declares it ---------------------
