@@ -57,6 +57,38 @@ def test_online_step_equals_the_batch_model(case):
     assert set(play.phase_names(online["phase"])) >= {"contact", "puncture", "insertion", "hold", "retraction"}
 
 
+TORQUE_INTENT = ('[intent]\nkind = "torque"\npush_Nmm = 250.0\nstop_depth_m = 0.003\nhold_s = 0.3\n'
+                 'retract_to_m = 0.0\nduration_s = 3.0\n')
+
+
+@pytest.mark.parametrize("replace", [
+    {PROGRAM_LINE: program(1.5, 0.003)},  # depth program, 0.15 s reaction time: blocks of 150 samples
+    {PROGRAM_LINE: program(1.5, 0.003), "reaction_time_s = 0.15": "reaction_time_s = 0.0"},  # no delay
+    {DEFAULT[DEFAULT.index("[intent]"):]: TORQUE_INTENT},  # push, hold, retract, rest
+], ids=["program", "no-delay", "torque"])
+def test_the_rolled_world_equals_the_reference_loop(case, tmp_path, replace):
+    operator = load_operator(operator_file(tmp_path, "hand", replace))
+    reference = play.simulate(case, operator, engine="python").table
+    for engine in ("compiled", "casadi"):
+        rolled = play.simulate(case, operator, engine=engine).table
+        assert list(rolled.columns) == list(reference.columns)
+        for name in ("phase", "operator"):
+            assert (rolled[name] == reference[name]).all(), name
+        # the sensor error's sign follows the transmitted torque; where that is zero (to a denormal) it is arbitrary
+        loaded = np.abs(reference["T_shaft_Nmm"].to_numpy()) > 1e-300
+        for name in reference.columns.drop(["phase", "operator"]):
+            expected, got = reference[name].to_numpy(), rolled[name].to_numpy()
+            if name == "T_Nmm":
+                expected, got = expected[loaded], got[loaded]
+            scale = max(np.max(np.abs(expected)), 1e-12)
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9 * scale, err_msg=f"{engine}: {name}")
+    assert reference["z_m"].max() > 0.0025  # the knob really drove the needle into the tissue
+    if "[intent]" not in next(iter(replace)):
+        assert set(reference["operator"]) == {"program"}
+    else:
+        assert set(reference["operator"]) == {"push", "hold", "retract", "rest"}
+
+
 @pytest.mark.parametrize("stiffness", ["5000.0", "200.0"])
 def test_the_loop_is_stable_with_a_stiff_and_a_soft_operator(case, tmp_path, stiffness):
     path = operator_file(tmp_path, "hand", {"stiffness_Nmm_rad = 1000.0": f"stiffness_Nmm_rad = {stiffness}",

@@ -13,14 +13,13 @@ Each control period (1 ms):
    else it slips and transmits T_c against the motion. The sensor reads the transmitted
    torque plus the actuator model's sensor error (lag, noise, quantisation).
 
-The operator is the world, stepped in Python; the interactive step is the compiled CasADi
-function that the rig would run.
+All four are one step function (:mod:`.world`), rolled over blocks of samples in generated C;
+the plain loop it replaced is kept as the reference (``engine="python"``).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,13 +34,13 @@ from .. import atomic, io
 from ..cases import Case
 from ..pipeline import KNOB_ACTUATOR, case_inputs, case_parameters, case_scaling, knob
 from ..provenance import provenance
-from .operator import DEFAULT_OPERATOR, Operator, VirtualOperator, load_operator
+from . import world
+from .operator import DEFAULT_OPERATOR, Operator, load_operator
 from .operator import PARAMETER_DIR as OPERATOR_DIR
 from .step import OUTPUTS, InteractiveNeedle, NeedleDriver, phase_names
 
 PLAY_OUTPUTS = ("play.csv", "report.json", "figure.png")
 COLUMNS = ("t_s", "theta_rad", "omega_rad_s", "z_m", "F_N", "T_ref_Nmm", "T_Nmm", "alpha", "phase", "unrenderable")
-SLIP_SPEED_FACTOR = 5.0  # tanh(5) = 0.9999: the plant's Bingham torque fully developed
 PUNCTURE_WINDOW_S = 5e-3  # the puncture must be felt within 5 ms of the rupture (the issue's criterion)
 
 
@@ -67,52 +66,41 @@ def interactive_needle(case: Case, actuator: str = KNOB_ACTUATOR) -> Interactive
                              plant.dt_s)
 
 
-def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, seed: int = 0) -> Play:
-    """The operator turning the knob through the case's tissue, without writing anything."""
+ENGINES = ("compiled", "casadi", "python")
+
+
+def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, seed: int = 0,
+             engine: str = "compiled") -> Play:
+    """The operator turning the knob through the case's tissue, without writing anything.
+
+    ``engine``: ``compiled`` (the whole period as one step, rolled in generated C; CasADi's
+    virtual machine without a C compiler), ``casadi`` (the same on the virtual machine) or
+    ``python`` (the reference loop, :func:`world.reference_loop`).
+    """
+    if engine not in ENGINES:
+        raise ParameterError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
     started = time.perf_counter()
     interactive = interactive_needle(case, actuator)
     plant = knob(actuator)[0]
-    driver, hand, dt = interactive.driver, operator.hand, plant.dt_s
+    dt = plant.dt_s
     samples = int(round(operator.duration_s() / dt)) + 1
     if samples > 600_001:
         raise ParameterError(f"the operator's program lasts {operator.duration_s():g} s; play simulates at most 600 s")
     t = np.arange(samples) * dt
-    world = VirtualOperator(operator, driver.m_per_rad, driver.z0_m, t, dt)
     noise = np.random.default_rng(seed).standard_normal(samples)
-    step = interactive.step_function
-    slip_speed = SLIP_SPEED_FACTOR * plant.parameters.speed_smoothing_rad_s
-    inertia = hand.total_inertia_Nmm_s2
-    state = np.array(interactive.initial_state(0.0))
-    plant_state = plant.initial_state()
-    theta = omega = measured = 0.0
-    record = np.empty((samples, len(OUTPUTS)))
-    motion = np.empty((samples, 7))  # theta, omega, T_meas, capacity, hand torque, hand equilibrium, shaft torque
-    for k in range(samples):
-        state_dm, out = step(state, [theta, omega, measured])
-        state, outputs = np.asarray(state_dm).ravel(), np.asarray(out).ravel()
-        record[k] = outputs
-        alpha = float(outputs[OUTPUTS.index("alpha")])
-        plant_state, plant_out = plant.step(plant_state, alpha, max(abs(omega), slip_speed), float(noise[k]))
-        capacity, sensor_error = plant_out[1], plant_out[0] - plant_out[1]
-        torque, equilibrium = world.torque(k, theta, omega)
-        momentum = inertia * omega + dt * torque  # the knob's angular momentum if the brake let go
-        if abs(momentum) <= dt * capacity:
-            transmitted, omega = momentum / dt, 0.0
-        else:
-            transmitted = math.copysign(capacity, momentum)
-            omega = (momentum - dt * transmitted) / inertia
-        motion[k] = theta, omega, measured, capacity, torque, equilibrium, transmitted
-        measured = transmitted + math.copysign(1.0, transmitted) * sensor_error
-        theta = theta + dt * omega
+    if engine == "python":
+        rows = world.reference_loop(interactive, plant, operator, t, noise)
+    else:
+        rows = world.World(interactive, plant, operator, compiled=engine == "compiled").run(t, noise)
     seconds = time.perf_counter() - started
-    table = pd.DataFrame(record, columns=list(OUTPUTS))
+    table = pd.DataFrame(rows[:, :len(OUTPUTS)], columns=list(OUTPUTS))
     table.insert(0, "t_s", t)
-    for index, name in enumerate(("theta_rad", "omega_rad_s", "T_Nmm", "capacity_Nmm", "hand_Nmm", "hand_eq_rad",
-                                 "T_shaft_Nmm")):
-        table[name] = motion[:, index]
+    for index, name in enumerate(world.MOTION):
+        table[name] = rows[:, len(OUTPUTS) + index]
     table["phase"] = phase_names(table["phase"])
-    table["operator"] = world.modes
+    table["operator"] = world.mode_names(rows[:, -1])
     report = _report(case, operator, interactive, table, actuator, seed, seconds)
+    report["engine"] = engine
     return Play(case, operator, table, report)
 
 
