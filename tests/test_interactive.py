@@ -74,8 +74,9 @@ def test_the_rolled_world_equals_the_reference_loop(case, tmp_path, replace):
         assert list(rolled.columns) == list(reference.columns)
         for name in ("phase", "operator"):
             assert (rolled[name] == reference[name]).all(), name
-        # the sensor error's sign follows the transmitted torque; where that is zero (to a denormal) it is arbitrary
-        loaded = np.abs(reference["T_shaft_Nmm"].to_numpy()) > 1e-300
+        # the sensor error's sign follows the torque transmitted in the period before the reading; where that
+        # torque is zero (to a denormal) the sign is arbitrary
+        loaded = np.abs(np.concatenate([[1.0], reference["T_shaft_Nmm"].to_numpy()[:-1]])) > 1e-300
         for name in reference.columns.drop(["phase", "operator"]):
             expected, got = reference[name].to_numpy(), rolled[name].to_numpy()
             if name == "T_Nmm":

@@ -68,14 +68,45 @@ class NeedleDriver:
         return (np.asarray(z_m, dtype=float) - self.z0_m) / self.m_per_rad
 
 
-def physical_torque(force_N, scaling: Scaling, ops):
-    """Reference torque [N·mm] of a force, T = T_lo + |F|·50 mm·k clipped to [T_lo, T_hi].
+def physical_torque(signal, scaling: Scaling, ops):
+    """Reference torque [N·mm] of a tissue signal, clipped to [T_lo, T_hi]: T = T_lo + |F|·50 mm·k for a
+    force [N], T = T_lo + gain·|p|/1000 for a pressure [Pa] (gain in N·mm per kPa).
 
     The physical mapping of :func:`bio2haptic.reference.scale` (seed paper, Suppl. S1: a
     50 mm moment arm), written for one sample so it runs online.
     """
-    torque = scaling.torque_low_Nmm + MOMENT_ARM_MM * scaling.gain * ops.fabs(force_N)
+    per_unit = scaling.gain / 1000.0 if scaling.signal == "pressure" else MOMENT_ARM_MM * scaling.gain
+    torque = scaling.torque_low_Nmm + per_unit * ops.fabs(signal)
     return ops.fmin(ops.fmax(torque, scaling.torque_low_Nmm), scaling.torque_high_Nmm)
+
+
+def brake_render(signal, speed, moving, measured, release, controller_state, scaling: Scaling,
+                 controller: HHCParameters, tables: HHCTables, ops):
+    """What a brake can render of a tissue signal, and the HHC that tracks it.
+
+    ``signal`` (force or pressure) resists the motion when ``signal·speed ≥ 0``; ``moving``
+    is the stick band's verdict, ``measured`` the torque sensor (positive towards +θ),
+    ``release`` lets the HHC's slew limiter go (a rupture). Returns (HHC state, T_ref,
+    T_cmd, unrenderable [N·mm], α).
+    """
+    reference = physical_torque(signal, scaling, ops)
+    tissue_part = reference - scaling.torque_low_Nmm
+    resisting = signal * speed >= 0.0
+    command = ops.where(ops.all_of(moving, ops.negate(resisting)), scaling.torque_low_Nmm, reference)
+    # At rest the hand's own push against the tissue is held by the brake; the rest would recoil.
+    hand_push = measured * ops.sign(signal)
+    at_rest_short = ops.fmax(tissue_part - ops.fmax(hand_push, 0.0), 0.0)
+    unrenderable = ops.where(moving, ops.where(resisting, 0.0, tissue_part), at_rest_short)
+    # At rest the sensor reads the hand's push, not the brake's capacity: the HHC runs on its
+    # feedforward (measurement replaced by the command, so feedback terms rest).
+    controller_measured = ops.where(moving, ops.fabs(measured), command)
+    # A release takes the HHC's previous duty as the minimum, so the command falls at once
+    # instead of at 20 /s; it rises again at the slew rate.
+    controller_state = list(controller_state)
+    controller_state[5] = ops.where(release, controller.alpha_min, controller_state[5])
+    controller_new, controller_out = hhc.hhc_step(controller_state, (command, controller_measured), controller,
+                                                  tables, ops)
+    return controller_new, reference, command, unrenderable, controller_out[0]
 
 
 def interactive_step(state, inputs, model: NeedleModel, driver: NeedleDriver, scaling: Scaling,
@@ -113,27 +144,13 @@ def interactive_step(state, inputs, model: NeedleModel, driver: NeedleDriver, sc
     kinematics = needle_kinematics(z, z_prev, dt_s, stick_time_new, tissue, mechanisms, ops, velocity_m_s=velocity)
     needle_new, needle_out = needle_step(needle_state, kinematics, tissue, ops)
     force = needle_out[0]
-    # Force -> torque (the case's physical scaling), then what a brake can do with it.
-    reference = physical_torque(force, scaling, ops)
-    tissue_part = reference - scaling.torque_low_Nmm
-    resisting = force * velocity >= 0.0  # F > 0 resists insertion (v > 0); F < 0 resists retraction
-    command = ops.where(ops.all_of(moving, ops.negate(resisting)), scaling.torque_low_Nmm, reference)
-    # At rest the hand's own push against the tissue force is held by the brake; the rest would recoil.
-    hand_push = measured * ops.sign(force)
-    at_rest_short = ops.fmax(tissue_part - ops.fmax(hand_push, 0.0), 0.0)
-    unrenderable = ops.where(moving, ops.where(resisting, 0.0, tissue_part), at_rest_short)
-    # At rest the sensor reads the hand's push, not the brake's capacity: the HHC runs on its
-    # feedforward (measurement replaced by the command, so feedback terms rest).
-    controller_measured = ops.where(moving, ops.fabs(measured), command)
-    # A rupture releases the HHC's slew-rate limiter (its previous duty is taken as the minimum),
-    # so the command falls at once instead of at 20 /s; it rises again at the slew rate.
+    # Force -> torque (the case's physical scaling), what a brake can do with it, the HHC.
     ruptured = needle_out[NEEDLE_OUTPUTS.index("ruptured_layer")] > 0.5
-    controller_state[5] = ops.where(ruptured, controller.alpha_min, controller_state[5])
-    controller_new, controller_out = hhc.hhc_step(controller_state, (command, controller_measured), controller,
-                                                  tables, ops)
+    controller_new, reference, command, unrenderable, alpha = brake_render(
+        force, velocity, moving, measured, ruptured, controller_state, scaling, controller, tables, ops)
     new_state = [z, stick_time_new, *needle_new, *controller_new]
     outputs = [z, velocity, force, needle_out[1], reference, command, unrenderable,
-               ops.where(unrenderable > 1e-9, 1.0, 0.0), ops.where(moving, 0.0, 1.0), controller_out[0],
+               ops.where(unrenderable > 1e-9, 1.0, 0.0), ops.where(moving, 0.0, 1.0), alpha,
                needle_out[NEEDLE_OUTPUTS.index("ruptured_layer")]]
     return new_state, outputs
 
