@@ -9,8 +9,10 @@ A case is one TOML file (``cases/NAME.toml``)::
     [motion]    needle: arguments of NeedleMotion.standard (depth_m, speed_m_s, hold_s, ...)
     [scaling]   mode, gain (see bio2haptic.reference)
     [render]    controller = "hhc" | "ffpi" | "pid", playback_s (optional)
-    [interactive]  optional, needle cases only: mode = "needle", lead_mm_per_turn (2-10),
-                z0_m (needle depth at knob angle 0); see docs/interactive.md
+    [interactive]  optional: mode = "needle" (needle cases: lead_mm_per_turn 2-10, z0_m the
+                needle depth at knob angle 0) or "syringe" (infusion cases: lead_mm_per_turn
+                0.1-5 of plunger travel, syringe = a bore name or syringe_bore_mm); see
+                docs/interactive.md
 
 A ``procedure`` has both: the needle goes in, holds while the pump program runs, and
 comes out; the pressure is rendered on top of the needle force during the hold.
@@ -42,10 +44,14 @@ SECTIONS = {
     "motion": {"depth_m", "speed_m_s", "hold_s", "retraction_speed_m_s", "start_m", "acceleration_m_s2", "rest_s"},
     "scaling": {"mode", "gain", "force_gain"},
     "render": {"controller", "playback_s"},
-    "interactive": {"mode", "lead_mm_per_turn", "z0_m"},
+    "interactive": {"mode", "lead_mm_per_turn", "z0_m", "syringe", "syringe_bore_mm"},
 }
-INTERACTIVE_MODES = ("needle",)  # the syringe mode (knob -> plunger flow) is not built yet
-LEAD_RANGE_MM_PER_TURN = (2.0, 10.0)  # a lead screw turned by the fingers: 2-10 mm of needle travel per turn
+INTERACTIVE_MODES = {"needle": "needle", "syringe": "infusion"}  # mode -> the case kind it drives
+INTERACTIVE_KEYS = {"needle": ({"mode", "lead_mm_per_turn", "z0_m"}, {"mode", "lead_mm_per_turn", "z0_m"}),
+                    "syringe": ({"mode", "lead_mm_per_turn"}, {"mode", "lead_mm_per_turn", "syringe", "syringe_bore_mm"})}
+# A lead screw turned by the fingers: 2-10 mm of needle travel per turn; a syringe driver's plunger
+# screw 0.1-5 mm per turn (docs/interactive.md).
+LEAD_RANGE_MM_PER_TURN = {"needle": (2.0, 10.0), "syringe": (0.1, 5.0)}
 LIBRARY_PACKAGE = "bio2haptic.case_library"
 SOURCE_DIR = Path(__file__).resolve().parents[1] / "cases"  # the library in a checkout
 
@@ -231,24 +237,36 @@ def _number(where: str, table: dict, key: str, unit: str) -> float:
 
 
 def _interactive(path, kind: str, table) -> dict:
-    """The checked ``[interactive]`` table: the knob drives the needle depth (docs/interactive.md)."""
+    """The checked ``[interactive]`` table: the knob drives the needle depth or a syringe's plunger
+    (docs/interactive.md); the syringe's bore is checked where it is resolved
+    (:func:`bio2haptic.interactive.syringe.syringe_bore_m`)."""
     where = f"{path} [interactive]"
-    _check_section(where, table, SECTIONS["interactive"], {"mode", "lead_mm_per_turn", "z0_m"})
-    if kind != "needle":
-        raise ParameterError(f"{where}: an interactive table applies to needle cases only (the knob drives the "
-                             f"needle depth); this case is kind {kind!r}")
-    if table["mode"] not in INTERACTIVE_MODES:
-        raise ParameterError(f"{where}: mode must be one of {list(INTERACTIVE_MODES)} (the syringe mode is not "
-                             f"built yet), got {table['mode']!r}")
+    mode = table.get("mode") if isinstance(table, dict) else None
+    if mode not in INTERACTIVE_MODES:
+        raise ParameterError(f"{where}: mode must be one of {list(INTERACTIVE_MODES)}, got {mode!r}")
+    if kind != INTERACTIVE_MODES[mode]:
+        raise ParameterError(f"{where}: the {mode} mode applies to {INTERACTIVE_MODES[mode]} cases only (the knob "
+                             f"drives the {'needle depth' if mode == 'needle' else 'plunger'}); this case is kind "
+                             f"{kind!r}")
+    required, allowed = INTERACTIVE_KEYS[mode]
+    _check_section(where, table, allowed, required)
     lead = _number(where, table, "lead_mm_per_turn", "mm per turn")
-    low, high = LEAD_RANGE_MM_PER_TURN
+    low, high = LEAD_RANGE_MM_PER_TURN[mode]
+    travel = "needle" if mode == "needle" else "plunger"
     if lead <= 0.0:
-        raise ParameterError(f"{where}: lead_mm_per_turn must be positive (needle travel per knob turn, "
+        raise ParameterError(f"{where}: lead_mm_per_turn must be positive ({travel} travel per knob turn, "
                              f"{low:g}-{high:g} mm), got {lead:g}")
     if not low <= lead <= high:
         raise ParameterError(f"{where}: lead_mm_per_turn must lie in [{low:g}, {high:g}] mm per turn, got {lead:g}")
+    if mode == "syringe":
+        if ("syringe" in table) == ("syringe_bore_mm" in table):
+            raise ParameterError(f"{where}: give one of syringe (a bore's name) or syringe_bore_mm [mm]")
+        if "syringe" in table:
+            return {"mode": mode, "lead_mm_per_turn": lead, "syringe": str(table["syringe"])}
+        return {"mode": mode, "lead_mm_per_turn": lead,
+                "syringe_bore_mm": _number(where, table, "syringe_bore_mm", "mm")}
     z0 = _number(where, table, "z0_m", "m")
     if not -0.05 <= z0 <= 0.0:
         raise ParameterError(f"{where}: z0_m (needle depth at knob angle 0) must lie in [-0.05, 0] m, above or at "
                              f"the tissue surface, got {z0:g}")
-    return {"mode": str(table["mode"]), "lead_mm_per_turn": lead, "z0_m": z0}
+    return {"mode": mode, "lead_mm_per_turn": lead, "z0_m": z0}

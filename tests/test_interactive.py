@@ -44,7 +44,7 @@ def default_play(case):
 
 
 def test_online_step_equals_the_batch_model(case):
-    interactive = play.interactive_needle(case)
+    interactive = play.interactive_step(case)
     motion = NeedleMotion.standard(depth_m=0.006, speed_m_s=0.002, hold_s=0.5, start_m=-0.001, rest_s=0.1)
     batch = interactive.model.simulate(motion)
     theta = interactive.driver.angle_rad(motion.z_m)
@@ -54,7 +54,7 @@ def test_online_step_equals_the_batch_model(case):
     assert scale > 0.01  # the membrane was pressed and ruptured: a real comparison
     np.testing.assert_allclose(online["F_N"], batch.force_N, rtol=1e-9, atol=1e-9 * scale)
     np.testing.assert_allclose(online["z_m"], motion.z_m, rtol=0, atol=1e-12)
-    assert set(play.phase_names(online["phase"])) >= {"contact", "puncture", "insertion", "hold", "retraction"}
+    assert set(interactive.phase_names(online["phase"])) >= {"contact", "puncture", "insertion", "hold", "retraction"}
 
 
 TORQUE_INTENT = ('[intent]\nkind = "torque"\npush_Nmm = 250.0\nstop_depth_m = 0.003\nhold_s = 0.3\n'
@@ -148,7 +148,7 @@ def test_play_writes_all_outputs(tmp_path, capsys):
     written = sorted(path.name for path in (tmp_path / "out").iterdir())
     assert written == ["figure.png", "play.csv", "report.json"]
     header = (tmp_path / "out" / "play.csv").read_text().splitlines()[0].split(",")
-    assert header == list(play.COLUMNS)
+    assert header == list(play.COLUMNS["needle"])
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert "unrenderable_share" in report["passivity"]
     assert cli.main(["play", "needle_interactive", "--operator", str(operator), "--out", str(tmp_path / "out")]) == 2
@@ -199,5 +199,5 @@ def test_the_interactive_step_needs_physical_scaling(case):
 
     normalized = dataclasses.replace(case, scaling={"mode": "normalized"})
     with pytest.raises(ParameterError, match="physical force scaling"):
-        play.interactive_needle(normalized)
+        play.interactive_step(normalized)
     assert pipeline.case_scaling(case).mode == "physical"

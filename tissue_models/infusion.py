@@ -281,6 +281,11 @@ class InfusionModel:
         return math.pi * a**3 / self.parameters.shear_modulus_Pa
 
     @property
+    def capacitance_m3_Pa(self) -> np.ndarray:
+        """C of each unknown [m³/Pa]: the balance is C·dp/dt = net inflow (:meth:`net_inflow`)."""
+        return self._capacitance_m3_Pa.copy()
+
+    @property
     def creep_compliance_m3_Pa(self) -> float:
         """Delayed cavity compliance of ``tissue_viscoelasticity``: fraction × πa³/G [m³/Pa].
 

@@ -2,15 +2,16 @@
 
 The hand is a rotational impedance about the knob axis (Hogan 1985, Biol Cybern 52:315):
 stiffness K and damping B about an equilibrium angle the operator moves, and the hand's
-inertia added to the knob's. Two intents:
+inertia added to the knob's. Three intents:
 
-- ``depth`` — a depth program (linear ramps). The equilibrium moves with the program and is
+- ``depth`` (needle driver) or ``plunger`` (syringe driver) — a program of linear ramps of the
+  needle depth or of the plunger travel from its start [m]. The equilibrium moves with the program and is
   corrected by the voluntary loop from the angle perceived one reaction time ago,
   dθ_eq/dt = ω_d + ω_c·(θ_d − θ)(t − t_r) (the crossover model of the human operator,
   McRuer & Jex 1967, IEEE Trans HFE 8:231: crossover ω_c of a few rad/s, effective delay
   0.1-0.2 s). Where the tissue resists, the knob lags the equilibrium and the motion slows.
-- ``torque`` — a constant push torque until the depth perceived one reaction time ago
-  reaches ``stop_depth_m``; then a hold (stiffness about the angle where the stop was
+- ``torque`` — a constant push torque until the depth (or plunger travel) perceived one
+  reaction time ago reaches ``stop_depth_m``; then a hold (stiffness about the angle where the stop was
   decided) for ``hold_s``; then the same torque outwards until ``retract_to_m``; then rest.
 
 Parameter files (``parameters/hand_default.toml``) have ``[meta]``, ``[hand]`` with a
@@ -33,8 +34,9 @@ from tissue_models.validation import ParameterError, check_positive, check_range
 
 PARAMETER_DIR = Path(__file__).with_name("parameters")
 DEFAULT_OPERATOR = "hand_default"
-INTENTS = ("depth", "torque")
-INTENT_KEYS = {"depth": {"kind", "program"},
+INTENTS = ("depth", "plunger", "torque")
+PROGRAMS = ("depth", "plunger")  # a program of [duration_s, z_end_m] ramps: needle depth or plunger travel
+INTENT_KEYS = {"depth": {"kind", "program"}, "plunger": {"kind", "program"},
                "torque": {"kind", "push_Nmm", "stop_depth_m", "hold_s", "retract_to_m", "duration_s"}}
 
 
@@ -66,7 +68,7 @@ class Hand:
 @dataclass(frozen=True)
 class Intent:
     kind: str
-    program: tuple[tuple[float, float], ...] = ()  # depth: (duration_s, z_end_m) ramps
+    program: tuple[tuple[float, float], ...] = ()  # depth or plunger: (duration_s, z_end_m) ramps
     push_Nmm: float = 0.0
     stop_depth_m: float = 0.0
     hold_s: float = 0.0
@@ -82,7 +84,7 @@ class Operator:
     path: Path | None = None
 
     def duration_s(self) -> float:
-        if self.intent.kind == "depth":
+        if self.intent.kind in PROGRAMS:
             return float(sum(duration for duration, _ in self.intent.program))
         return self.intent.duration_s
 
@@ -138,7 +140,7 @@ def _intent(where: str, table: dict) -> Intent:
     if kind not in INTENTS:
         raise ParameterError(f"{where}: kind must be one of {list(INTENTS)}, got {kind!r}")
     _refuse_unknown(where, table, INTENT_KEYS[kind])
-    if kind == "depth":
+    if kind in PROGRAMS:
         program = table.get("program")
         try:
             steps = tuple((float(duration), float(depth)) for duration, depth in program)
@@ -182,7 +184,7 @@ class VirtualOperator:
         self.m_per_rad, self.z0_m = m_per_rad, z0_m
         self.delay = int(round(self.hand.reaction_time_s / dt_s))
         self.history = np.zeros(t_s.size)  # perceived angle: the knob angle, reaction time late
-        if self.intent.kind == "depth":
+        if self.intent.kind in PROGRAMS:
             z, v = depth_program(self.intent, z0_m, t_s)
             self.theta_d, self.omega_d = (z - z0_m) / m_per_rad, v / m_per_rad
         self.theta_eq = 0.0
@@ -194,7 +196,7 @@ class VirtualOperator:
         hand = self.hand
         self.history[k] = theta
         perceived = self.history[max(k - self.delay, 0)]
-        if self.intent.kind == "depth":
+        if self.intent.kind in PROGRAMS:
             lagged = max(k - self.delay, 0)
             omega_eq = self.omega_d[k] + hand.crossover_rad_s * (self.theta_d[lagged] - perceived)
             self.theta_eq += self.dt_s * omega_eq

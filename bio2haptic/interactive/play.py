@@ -27,41 +27,53 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from tissue_models.infusion import InfusionModel
 from tissue_models.needle import NeedleModel, load_needle_parameters
 from tissue_models.validation import ParameterError
 
 from .. import atomic, io
 from ..cases import Case
-from ..pipeline import KNOB_ACTUATOR, case_inputs, case_parameters, case_scaling, knob
+from ..pipeline import KNOB_ACTUATOR, case_infusion_parameters, case_inputs, case_parameters, case_scaling, knob
 from ..provenance import provenance
-from . import world
-from .operator import DEFAULT_OPERATOR, Operator, load_operator
+from . import checks, world
+from .operator import DEFAULT_OPERATOR, PROGRAMS, Operator, load_operator
 from .operator import PARAMETER_DIR as OPERATOR_DIR
-from .step import OUTPUTS, InteractiveNeedle, NeedleDriver, phase_names
+from .step import InteractiveNeedle, NeedleDriver
+from .syringe import InteractiveSyringe, SyringeDriver
 
 PLAY_OUTPUTS = ("play.csv", "report.json", "figure.png")
-COLUMNS = ("t_s", "theta_rad", "omega_rad_s", "z_m", "F_N", "T_ref_Nmm", "T_Nmm", "alpha", "phase", "unrenderable")
-PUNCTURE_WINDOW_S = 5e-3  # the puncture must be felt within 5 ms of the rupture (the issue's criterion)
+COLUMNS = {"needle": ("t_s", "theta_rad", "omega_rad_s", "z_m", "F_N", "T_ref_Nmm", "T_Nmm", "alpha", "phase",
+                      "unrenderable"),
+           "syringe": ("t_s", "theta_rad", "omega_rad_s", "V_m3", "p_Pa", "T_ref_Nmm", "T_Nmm", "alpha", "phase",
+                       "unrenderable")}
+INTENT_OF_MODE = {"needle": "depth", "syringe": "plunger"}  # the program intent each mode takes (or torque)
 
 
 @dataclass(frozen=True, eq=False)
 class Play:
     case: Case
     operator: Operator
-    table: pd.DataFrame  # one row per control period: COLUMNS and more
+    table: pd.DataFrame  # one row per control period: COLUMNS[mode] and more
     report: dict
     files: tuple[Path, ...] = ()
 
 
-def interactive_needle(case: Case, actuator: str = KNOB_ACTUATOR) -> InteractiveNeedle:
-    """The interactive step of a case with an ``[interactive]`` table, on the knob's HHC."""
+def interactive_step(case: Case, actuator: str = KNOB_ACTUATOR, mechanisms=None):
+    """The interactive step (needle or syringe driver) of a case with an ``[interactive]`` table, on the knob's
+    HHC; ``mechanisms`` overrides a syringe case's infusion mechanisms."""
     if case.interactive is None:
-        raise ParameterError(f"case {case.name!r} has no [interactive] table (mode, lead_mm_per_turn, z0_m); "
-                             "see docs/interactive.md")
+        raise ParameterError(f"case {case.name!r} has no [interactive] table (mode, lead_mm_per_turn, z0_m or "
+                             "syringe); see docs/interactive.md")
+    plant, controller, tables = knob(actuator)
+    if case.interactive["mode"] == "syringe":
+        chosen = mechanisms if mechanisms is not None else case.mechanisms
+        parameters = case_infusion_parameters(case)
+        model = InfusionModel(parameters) if chosen is None else InfusionModel(parameters, mechanisms=chosen)
+        return InteractiveSyringe(model, SyringeDriver.from_case(case.interactive), case_scaling(case), controller,
+                                  tables, plant.dt_s)
     parameters = load_needle_parameters(case.needle_parameters).values
     model = NeedleModel(parameters) if case.needle_mechanisms is None else NeedleModel(
         parameters, mechanisms=case.needle_mechanisms)
-    plant, controller, tables = knob(actuator)
     return InteractiveNeedle(model, NeedleDriver.from_case(case.interactive), case_scaling(case), controller, tables,
                              plant.dt_s)
 
@@ -80,7 +92,10 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
     started = time.perf_counter()
-    interactive = interactive_needle(case, actuator)
+    interactive = interactive_step(case, actuator)
+    if operator.intent.kind in PROGRAMS and operator.intent.kind != INTENT_OF_MODE[interactive.mode]:
+        raise ParameterError(f"the {interactive.mode} driver takes an operator with a {INTENT_OF_MODE[interactive.mode]!r} "
+                             f"or 'torque' intent, got {operator.intent.kind!r} ({operator.path})")
     plant = knob(actuator)[0]
     dt = plant.dt_s
     samples = int(round(operator.duration_s() / dt)) + 1
@@ -93,11 +108,12 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
     else:
         rows = world.World(interactive, plant, operator, compiled=engine == "compiled").run(t, noise)
     seconds = time.perf_counter() - started
-    table = pd.DataFrame(rows[:, :len(OUTPUTS)], columns=list(OUTPUTS))
+    outputs = interactive.outputs
+    table = pd.DataFrame(rows[:, :len(outputs)], columns=list(outputs))
     table.insert(0, "t_s", t)
     for index, name in enumerate(world.MOTION):
-        table[name] = rows[:, len(OUTPUTS) + index]
-    table["phase"] = phase_names(table["phase"])
+        table[name] = rows[:, len(outputs) + index]
+    table["phase"] = interactive.phase_names(table["phase"])
     table["operator"] = world.mode_names(rows[:, -1])
     report = _report(case, operator, interactive, table, actuator, seed, seconds)
     report["engine"] = engine
@@ -107,35 +123,6 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
 def _intervals(t, flag) -> list[list[float]]:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], flag.astype(int), [0]])))
     return [[float(t[begin]), float(t[end - 1])] for begin, end in zip(edges[::2], edges[1::2])]
-
-
-def puncture_check(table: pd.DataFrame, jnd: float = 0.127, window_s: float = PUNCTURE_WINDOW_S) -> dict:
-    """Is each rupture felt: does the torque at the shaft (what the hand feels) drop by ≥ 1 JND within ``window_s``?
-
-    The torque before is the shaft torque's magnitude in the period of the rupture (the duty
-    falls from that period on, the field a little later); the torque after the smallest
-    magnitude within ``window_s`` after it. JND 12.7 % (Jandura & Srinivasan 1994).
-    """
-    t, torque = table["t_s"].to_numpy(), np.abs(table["T_shaft_Nmm"].to_numpy())
-    events = []
-    for index in np.flatnonzero(table["ruptured_layer"].to_numpy() > 0.5):
-        before = float(torque[index - 1]) if index > 0 else float(torque[index])
-        window = (t > t[index]) & (t <= t[index] + window_s + 1e-12)
-        after = float(torque[window].min()) if window.any() else before
-        drop = (before - after) / before if before > 0 else 0.0
-        later = np.flatnonzero((t > t[index]) & (torque <= before * (1.0 - jnd)))
-        events.append({"t_s": float(t[index]), "z_m": float(table["z_m"].iloc[index]), "before_Nmm": before,
-                       "after_min_Nmm": after, "relative_drop": drop, "jnd_steps": drop / jnd,
-                       "time_to_1_jnd_s": float(t[later[0]] - t[index]) if later.size else None,
-                       "felt": bool(drop >= jnd)})
-    status = "fail" if not events or not all(event["felt"] for event in events) else "pass"
-    message = ("no rupture happened" if not events else
-               "; ".join(f"rupture at {event['t_s']:.3f} s: {100 * event['relative_drop']:.1f} % drop "
-                         f"({event['jnd_steps']:.2f} JND) within {1e3 * window_s:g} ms, 1 JND after "
-                         + (f"{1e3 * event['time_to_1_jnd_s']:.0f} ms" if event["time_to_1_jnd_s"] is not None
-                            else "never") for event in events))
-    return {"name": "puncture felt", "status": status, "message": message, "jnd": jnd, "window_s": window_s,
-            "events": events}
 
 
 def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict:
@@ -153,9 +140,7 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
     return {
         "case": {"name": case.name, "title": case.title, "file": str(case.path) if case.path else None,
                  "sources": list(case.sources)},
-        "mapping": {"mode": "needle", "lead_mm_per_turn": interactive.driver.lead_m_per_turn * 1e3,
-                    "z0_m": interactive.driver.z0_m, "description": "z = z0 + lead*theta/(2 pi), v = lead*omega/(2 pi)",
-                    "scaling": interactive.scaling.describe()},
+        "mapping": _mapping(interactive),
         "operator": {"file": str(operator.path), "intent": operator.intent.kind,
                      "hand": {name: getattr(operator.hand, name) for name in operator.hand.__dataclass_fields__}},
         "passivity": {
@@ -164,12 +149,12 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
             "unrenderable_samples": int(flag.sum()), "samples": int(flag.size),
             "by_phase_Nmm_s": by_phase, "intervals_s": intervals[:50], "intervals_total": len(intervals),
             "definition": "share of the tissue part of the reference (T_ref - T_lo, integrated over time) that a "
-                          "brake cannot render: all of it where the force would aid the motion, and at rest the "
+                          "brake cannot render: all of it where the force or pressure would aid the motion, and at "
+                          "rest the "
                           "part the hand does not push against (docs/interactive.md)",
         },
-        "checks": [puncture_check(table)],
-        "motion": {"max_depth_m": float(table["z_m"].max()), "max_force_N": float(table["F_N"].max()),
-                   "max_speed_m_s": float(table["v_m_s"].abs().max()),
+        "checks": [*_mode_checks(case, interactive, table, actuator), checks.rendering_fidelity(table)],
+        "motion": {**_motion(interactive, table),
                    "phases_s": {str(name): float(np.sum(phases == name) * dt) for name in np.unique(phases)}},
         "tracking_while_moving": {"rmse_Nmm": float(np.sqrt(np.mean(error[moving] ** 2))) if moving.any() else None},
         "simulated_s": float(t[-1] + dt), "runtime_s": seconds, "real_time_factor": float((t[-1] + dt) / seconds),
@@ -180,6 +165,35 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
     }
 
 
+def _mapping(interactive) -> dict:
+    driver, lead_mm = interactive.driver, interactive.driver.lead_m_per_turn * 1e3
+    if interactive.mode == "syringe":
+        return {"mode": "syringe", "lead_mm_per_turn": lead_mm, "syringe_bore_mm": driver.bore_m * 1e3,
+                "plunger_area_mm2": driver.plunger_area_m2 * 1e6, "uL_per_turn": driver.m3_per_rad * 2e9 * np.pi,
+                "description": "V = A*lead*theta/(2 pi), Q = A*lead*omega/(2 pi)",
+                "mechanisms": sorted(interactive.model.mechanisms), "scaling": interactive.scaling.describe()}
+    return {"mode": "needle", "lead_mm_per_turn": lead_mm, "z0_m": driver.z0_m,
+            "description": "z = z0 + lead*theta/(2 pi), v = lead*omega/(2 pi)", "scaling": interactive.scaling.describe()}
+
+
+def _motion(interactive, table) -> dict:
+    if interactive.mode == "syringe":
+        return {"infused_m3": float(table["V_m3"].iloc[-1]), "max_flow_m3_s": float(table["Q_m3_s"].max()),
+                "max_pressure_Pa": float(table["p_Pa"].max()), "backflow_m3": float(table["backflow_m3"].iloc[-1])}
+    return {"max_depth_m": float(table["z_m"].max()), "max_force_N": float(table["F_N"].max()),
+            "max_speed_m_s": float(table["v_m_s"].abs().max())}
+
+
+def _mode_checks(case, interactive, table, actuator) -> list[dict]:
+    if interactive.mode == "needle":
+        return [checks.puncture_check(table)]
+    sealed = None
+    if "backflow" in interactive.model.mechanisms:  # the same knob motion against a sealed track
+        without = interactive_step(case, actuator, sorted(interactive.model.mechanisms - {"backflow"}))
+        sealed = without.replay(table["theta_rad"], table["omega_rad_s"], table["T_Nmm"])["T_ref_Nmm"]
+    return [checks.pressure_rise_check(table), checks.give_way_check(table, sealed)]
+
+
 def play_case(case: Case, out_dir: Path, *, operator: str | Path = DEFAULT_OPERATOR, force: bool = False,
               seed: int = 0, actuator: str = KNOB_ACTUATOR) -> Play:
     """Simulate the interaction and write play.csv, report.json and figure.png, all or none."""
@@ -188,7 +202,7 @@ def play_case(case: Case, out_dir: Path, *, operator: str | Path = DEFAULT_OPERA
     played = simulate(case, load_operator(operator), actuator=actuator, seed=seed)
     with atomic.outputs() as staging:
         folder = staging.folder(out_dir)
-        io.write_csv(folder / "play.csv", played.table[list(COLUMNS)])
+        io.write_csv(folder / "play.csv", played.table[list(COLUMNS[played.report["mapping"]["mode"]])])
         (folder / "report.json").write_text(json.dumps(played.report, indent=2))
         figure(folder / "figure.png", played)
     files = tuple(out_dir / name for name in PLAY_OUTPUTS)
@@ -197,7 +211,8 @@ def play_case(case: Case, out_dir: Path, *, operator: str | Path = DEFAULT_OPERA
 
 
 def figure(path: Path, played: Play) -> None:
-    """Operator motion, depth and phases, force, torque (rendered, reference, unrenderable)."""
+    """Operator motion, depth (or infused volume) and phases, force (or pressure), torque (rendered,
+    reference, unrenderable)."""
     from ..plots import PHASE_COLOURS, plt
 
     table = played.table
@@ -210,17 +225,22 @@ def figure(path: Path, played: Play) -> None:
     twin.plot(t, table["hand_Nmm"], color="tab:gray", lw=0.8, label="hand torque")
     twin.set_ylabel("hand torque [N mm]")
     axes[0].legend(loc="upper left")
-    axes[1].plot(t, 1e3 * table["z_m"], color="k")
+    syringe = played.report["mapping"]["mode"] == "syringe"
+    axes[1].plot(t, 1e9 * table["V_m3"] if syringe else 1e3 * table["z_m"], color="k")
     phases = table["phase"].to_numpy()
     for name, colour in PHASE_COLOURS.items():
         inside = phases == name
         if inside.any():
             axes[1].fill_between(t, 0, 1, where=inside, color=colour, alpha=0.2, transform=axes[1].get_xaxis_transform(),
                                  label=name)
-    axes[1].set_ylabel("depth z [mm]")
+    axes[1].set_ylabel("infused volume V [uL]" if syringe else "depth z [mm]")
     axes[1].legend(loc="upper right", fontsize=8)
-    axes[2].plot(t, table["F_N"], color="tab:blue")
-    axes[2].set_ylabel("needle force F [N]")
+    axes[2].plot(t, 1e-3 * table["p_Pa"] if syringe else table["F_N"], color="tab:blue")
+    axes[2].set_ylabel("tip pressure p [kPa]" if syringe else "needle force F [N]")
+    if syringe and (table["phase"] == "backflow").any():
+        axes[2].fill_between(t, 0, 1, where=(table["phase"] == "backflow").to_numpy(), color="tab:olive", alpha=0.2,
+                             transform=axes[2].get_xaxis_transform(), label="track open (backflow)")
+        axes[2].legend(loc="upper right", fontsize=8)
     axes[3].plot(t, table["T_ref_Nmm"], label="reference (tissue)", color="tab:orange")
     axes[3].plot(t, np.abs(table["T_Nmm"]), label="rendered |T| (sensor)", color="tab:blue", lw=0.8)
     flag = table["unrenderable"].to_numpy() > 0.5
@@ -230,9 +250,9 @@ def figure(path: Path, played: Play) -> None:
     axes[3].set_xlabel("time [s]")
     axes[3].legend(loc="upper right", fontsize=8)
     share = played.report["passivity"]["unrenderable_share"]
-    check = played.report["checks"][0]
-    fig.suptitle(f"{played.case.name}: interactive needle driver — unrenderable share {100 * share:.1f} %, "
-                 f"puncture {check['status']}", fontsize=10)
+    summary = ", ".join(f"{check['name']} {check['status']}" for check in played.report["checks"])
+    fig.suptitle(f"{played.case.name}: interactive {'syringe' if syringe else 'needle'} driver — unrenderable "
+                 f"share {100 * share:.1f} %\n{summary}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

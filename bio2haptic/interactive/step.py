@@ -159,6 +159,8 @@ def interactive_step(state, inputs, model: NeedleModel, driver: NeedleDriver, sc
 class InteractiveNeedle:
     """The interactive step of one case on one knob, built once as a CasADi function."""
 
+    mode = "needle"
+    outputs = OUTPUTS
     model: NeedleModel
     driver: NeedleDriver
     scaling: Scaling
@@ -203,6 +205,11 @@ class InteractiveNeedle:
                             np.asarray(measured_Nmm, float)])
         table, _ = self.rolled.run(self.initial_state(float(inputs[0, 0])), inputs)
         return dict(zip(OUTPUTS, table))
+
+
+    @staticmethod
+    def phase_names(codes) -> np.ndarray:
+        return phase_names(codes)
 
 
 def phase_names(codes) -> np.ndarray:

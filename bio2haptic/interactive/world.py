@@ -22,8 +22,7 @@ import numpy as np
 from tissue_models.ops import CasadiMath, RolledStep
 
 from ..actuator.plant import plant_step
-from .operator import Operator, VirtualOperator, depth_program
-from .step import OUTPUTS as STEP_OUTPUTS
+from .operator import PROGRAMS, Operator, VirtualOperator, depth_program
 
 SLIP_SPEED_FACTOR = 5.0  # tanh(5) = 0.9999: the plant's Bingham torque fully developed
 MOTION = ("theta_rad", "omega_rad_s", "T_Nmm", "capacity_Nmm", "hand_Nmm", "hand_eq_rad", "T_shaft_Nmm")
@@ -41,7 +40,7 @@ def hand_torque(hand_state, theta, omega, inputs, operator: Operator, m_per_rad:
     hand, intent = operator.hand, operator.intent
     theta_eq, mode, start, hold = hand_state
     perceived, theta_d_lagged, omega_d, _, t = inputs
-    if intent.kind == "depth":  # crossover model (McRuer & Jex 1967)
+    if intent.kind in PROGRAMS:  # crossover model (McRuer & Jex 1967)
         omega_eq = omega_d + hand.crossover_rad_s * (theta_d_lagged - perceived)
         theta_eq = theta_eq + dt_s * omega_eq
         torque = hand.stiffness_Nmm_rad * (theta_eq - theta) + hand.damping_Nmm_s_rad * (omega_eq - omega)
@@ -63,7 +62,7 @@ def hand_torque(hand_state, theta, omega, inputs, operator: Operator, m_per_rad:
 
 def world_step(state, inputs, interactive, plant, operator: Operator, delayed: bool, ops):
     """One period: ``state`` = [interactive step, plant, θ, ω, T_meas, hand state]; outputs
-    :data:`bio2haptic.interactive.step.OUTPUTS`, :data:`MOTION` and the operator's mode code."""
+    the interactive step's (``interactive.outputs``), :data:`MOTION` and the operator's mode code."""
     n_step, n_plant = len(interactive.initial_state()), len(plant.initial_state())
     step_state, plant_state = state[:n_step], state[n_step:n_step + n_plant]
     theta, omega, measured = state[n_step + n_plant:n_step + n_plant + 3]
@@ -71,7 +70,7 @@ def world_step(state, inputs, interactive, plant, operator: Operator, delayed: b
     if not delayed:  # no reaction time: the hand perceives the current angle
         inputs = [theta, *inputs[1:]]
     step_state, outputs = interactive.step(step_state, [theta, omega, measured], ops)
-    alpha = outputs[STEP_OUTPUTS.index("alpha")]
+    alpha = outputs[interactive.outputs.index("alpha")]
     slip_speed = SLIP_SPEED_FACTOR * plant.parameters.speed_smoothing_rad_s
     plant_state, plant_out = plant_step(plant_state, (alpha, ops.fmax(ops.fabs(omega), slip_speed), inputs[3]),
                                         plant.parameters, plant.drive, plant.mechanisms, ops)
@@ -113,12 +112,12 @@ class World:
         samples, dt, driver = t_s.size, self.plant.dt_s, self.interactive.driver
         lagged = np.maximum(np.arange(samples) - self.delay, 0)
         theta_d = omega_d = np.zeros(samples)
-        if self.operator.intent.kind == "depth":
+        if self.operator.intent.kind in PROGRAMS:
             z, v = depth_program(self.operator.intent, driver.z0_m, t_s)
             theta_d, omega_d = (z - driver.z0_m) / driver.m_per_rad, v / driver.m_per_rad
         inputs = np.vstack([np.zeros(samples), theta_d[lagged], omega_d, noise, t_s])
-        rows = np.empty((samples, len(STEP_OUTPUTS) + len(MOTION) + 1))
-        theta_column = len(STEP_OUTPUTS)
+        rows = np.empty((samples, len(self.interactive.outputs) + len(MOTION) + 1))
+        theta_column = len(self.interactive.outputs)
         state = self.initial_state()
         for begin in range(0, samples, self.block):
             end = min(begin + self.block, samples)
@@ -143,13 +142,13 @@ def reference_loop(interactive, plant, operator: Operator, t_s: np.ndarray, nois
     state = np.array(interactive.initial_state(0.0))
     plant_state = plant.initial_state()
     theta = omega = measured = 0.0
-    record = np.empty((samples, len(STEP_OUTPUTS)))
+    record = np.empty((samples, len(interactive.outputs)))
     motion = np.empty((samples, len(MOTION)))
     for k in range(samples):
         state_dm, out = step(state, [theta, omega, measured])
         state, outputs = np.asarray(state_dm).ravel(), np.asarray(out).ravel()
         record[k] = outputs
-        alpha = float(outputs[STEP_OUTPUTS.index("alpha")])
+        alpha = float(outputs[interactive.outputs.index("alpha")])
         plant_state, plant_out = plant.step(plant_state, alpha, max(abs(omega), slip_speed), float(noise[k]))
         capacity, sensor_error = plant_out[1], plant_out[0] - plant_out[1]
         torque, equilibrium = world.torque(k, theta, omega)
