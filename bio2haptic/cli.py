@@ -68,14 +68,16 @@ def _build_parser() -> argparse.ArgumentParser:
 
     play = commands.add_parser(
         "play",
-        help="simulate a virtual operator turning the knob through an interactive needle case",
-        description="The knob's angle drives the needle depth (the case's [interactive] table); the tissue force "
-        "is rendered as brake torque by the HHC on the actuator model while a virtual hand (impedance, reaction "
-        "time) follows its intent. Writes play.csv, report.json (passivity share, puncture check) and figure.png.",
+        help="simulate a virtual operator turning the knob through an interactive needle or syringe case",
+        description="The knob's angle drives the needle depth or a syringe's plunger (the case's [interactive] "
+        "table); the tissue force or tip pressure is rendered as brake torque by the HHC on the actuator model "
+        "while a virtual hand (impedance, reaction time) follows its intent. Writes play.csv, report.json "
+        "(passivity share, perceptual checks) and figure.png.",
     )
     play.add_argument("case", metavar="CASE", help="an interactive case name (e.g. needle_interactive) or .toml file")
-    play.add_argument("--operator", default="hand_default", metavar="NAME|FILE.toml",
-                      help="the virtual operator: hand impedance and intent (default: hand_default)")
+    play.add_argument("--operator", default=None, metavar="NAME|FILE.toml",
+                      help="the virtual operator: hand impedance and intent (default: hand_default for a needle "
+                           "case, hand_syringe for a syringe case)")
     play.add_argument("--seed", type=int, default=0, help="seed of the knob model's sensor noise (default 0)")
     play.add_argument("--out", type=Path, default=None, help="output folder (default: play_<case>)")
     play.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -259,13 +261,16 @@ def _play(args: argparse.Namespace) -> None:
     case = load_case(args.case)
     from .interactive import play, operator  # after the case was checked: bad input is refused at once
 
-    operator.load_operator(args.operator)
+    if args.operator is not None:
+        operator.load_operator(args.operator)
     played = play.play_case(case, args.out or Path(f"play_{case.name}"), operator=args.operator, force=args.force,
                             seed=args.seed)
     report = played.report
     print(f"case            {case.name}: {case.title}")
-    print(f"mapping         {report['mapping']['description']}, lead {report['mapping']['lead_mm_per_turn']:g} "
-          f"mm/turn; {report['mapping']['scaling']}")
+    mapping = report["mapping"]
+    syringe = f", {mapping['syringe_bore_mm']:g} mm bore" if mapping["mode"] == "syringe" else ""
+    print(f"mapping         {mapping['description']}, lead {mapping['lead_mm_per_turn']:g} mm/turn{syringe}; "
+          f"{mapping['scaling']}")
     print(f"operator        {report['operator']['file']} ({report['operator']['intent']} intent)")
     by_phase = ", ".join(f"{phase} {amount:.1f}" for phase, amount in report["passivity"]["by_phase_Nmm_s"].items())
     print(f"passivity       {100 * report['passivity']['unrenderable_share']:.1f} % of the tissue torque could not "

@@ -34,6 +34,7 @@ from tissue_models.validation import ParameterError, check_positive, check_range
 
 PARAMETER_DIR = Path(__file__).with_name("parameters")
 DEFAULT_OPERATOR = "hand_default"
+DEFAULT_OPERATORS = {"needle": DEFAULT_OPERATOR, "syringe": "hand_syringe"}  # by interactive mode
 INTENTS = ("depth", "plunger", "torque")
 PROGRAMS = ("depth", "plunger")  # a program of [duration_s, z_end_m] ramps: needle depth or plunger travel
 INTENT_KEYS = {"depth": {"kind", "program"}, "plunger": {"kind", "program"},

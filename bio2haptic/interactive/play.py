@@ -36,7 +36,7 @@ from ..cases import Case
 from ..pipeline import KNOB_ACTUATOR, case_infusion_parameters, case_inputs, case_parameters, case_scaling, knob
 from ..provenance import provenance
 from . import checks, world
-from .operator import DEFAULT_OPERATOR, PROGRAMS, Operator, load_operator
+from .operator import DEFAULT_OPERATOR, DEFAULT_OPERATORS, PROGRAMS, Operator, load_operator
 from .operator import PARAMETER_DIR as OPERATOR_DIR
 from .step import InteractiveNeedle, NeedleDriver
 from .syringe import InteractiveSyringe, SyringeDriver
@@ -194,10 +194,14 @@ def _mode_checks(case, interactive, table, actuator) -> list[dict]:
     return [checks.pressure_rise_check(table), checks.give_way_check(table, sealed)]
 
 
-def play_case(case: Case, out_dir: Path, *, operator: str | Path = DEFAULT_OPERATOR, force: bool = False,
+def play_case(case: Case, out_dir: Path, *, operator: str | Path | None = None, force: bool = False,
               seed: int = 0, actuator: str = KNOB_ACTUATOR) -> Play:
-    """Simulate the interaction and write play.csv, report.json and figure.png, all or none."""
+    """Simulate the interaction and write play.csv, report.json and figure.png, all or none.
+
+    ``operator`` defaults to the mode's operator (:data:`DEFAULT_OPERATORS`)."""
     out_dir = Path(out_dir)
+    if operator is None:
+        operator = DEFAULT_OPERATORS[case.interactive["mode"] if case.interactive else "needle"]
     io.refuse_overwrite([out_dir / name for name in PLAY_OUTPUTS], force)
     played = simulate(case, load_operator(operator), actuator=actuator, seed=seed)
     with atomic.outputs() as staging:

@@ -158,6 +158,10 @@ class InteractiveSyringe:
             raise ParameterError("the syringe driver needs the physical pressure scaling (T = T_lo + gain*p): "
                                  f"a per-case range ({self.scaling.mode!r}) is not known while the hand moves")
         check_range("control period dt", self.dt_s, "s", 1e-5, 0.1)
+        unsupported = sorted(set(self.model.mechanisms) - SUPPORTED_MECHANISMS)
+        if unsupported:
+            raise ParameterError(f"the online syringe step supports the mechanisms {sorted(SUPPORTED_MECHANISMS)}; "
+                                 f"this case also switches on {unsupported}")
 
     @cached_property
     def infusion_step(self) -> ca.Function:
