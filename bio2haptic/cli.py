@@ -84,11 +84,16 @@ def _build_parser() -> argparse.ArgumentParser:
 
     export = commands.add_parser(
         "export-c",
-        help="write the HHC step as self-contained C99 for the real-time target",
+        help="write the HHC step (or a case's interactive step) as self-contained C99 for the real-time target",
         description="Generate hhc_core.c, hhc.h, hhc.c and example_main.c from the same definition as the Python "
-        "controller, with the look-up tables and Table II parameters baked in.",
+        "controller, with the look-up tables and Table II parameters baked in. With --interactive CASE: the "
+        "case's interactive step (tissue model, mapping, scaling, passivity, HHC) as interactive_core.c, "
+        "interactive.h, interactive.c and example_main.c, the session's mapping and scaling a run-time vector.",
     )
-    export.add_argument("--out", type=Path, default=Path("hhc_c"), help="output folder (default hhc_c)")
+    export.add_argument("--out", type=Path, default=None,
+                        help="output folder (default hhc_c, or interactive_<case>_c with --interactive)")
+    export.add_argument("--interactive", metavar="CASE", default=None,
+                        help="export this interactive case's step instead of the HHC alone")
     export.add_argument("--tables", type=Path, default=None,
                         help="HHC tables from 'bio2haptic identify' (default: identified from the actuator model)")
     export.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -287,13 +292,34 @@ def _export_c(args: argparse.Namespace) -> None:
     from .control.export_c import export_c
     from .control.tables import HHCTables
 
+    if args.interactive is not None:
+        _export_interactive(args)
+        return
+    out = args.out or Path("hhc_c")
     _, parameters, tables = pipeline.knob()
     if args.tables is not None:
         tables = HHCTables.from_toml(args.tables)
-    files = export_c(parameters, tables, args.out, force=args.force)
+    files = export_c(parameters, tables, out, force=args.force)
     print(f"tables          {tables.source}")
     print(f"wrote           {', '.join(str(path) for path in files)}")
-    print(f"build           cc -std=c99 -O2 {args.out}/example_main.c {args.out}/hhc.c {args.out}/hhc_core.c -lm")
+    print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/hhc.c {out}/hhc_core.c -lm")
+
+
+def _export_interactive(args: argparse.Namespace) -> None:
+    if args.tables is not None:
+        raise ValueError("--tables applies to the HHC export; --interactive uses the knob model's identified tables")
+    case = load_case(args.interactive)
+    from .interactive.export_c import export_interactive_c
+    from .interactive.play import interactive_step
+
+    interactive = interactive_step(case)
+    out = args.out or Path(f"interactive_{case.name}_c")
+    files = export_interactive_c(case.name, interactive, out, force=args.force)
+    values = ", ".join(f"{name} = {value:g}" for name, value in zip(interactive.parameters,
+                                                                    interactive.parameter_vector()))
+    print(f"case            {case.name} ({interactive.mode} driver); parameters {values}")
+    print(f"wrote           {', '.join(str(path) for path in files)}")
+    print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
 def _load_key(args: argparse.Namespace) -> bytes:

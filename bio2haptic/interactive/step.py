@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -35,6 +36,10 @@ from ..control.tables import HHCTables
 from ..reference import MOMENT_ARM_MM, Scaling
 
 INPUTS = ("theta_rad", "omega_rad_s", "T_meas_Nmm")
+# The session's parameters the exported step takes at run time (the tissue is compiled in): the
+# mapping, then the scaling (docs/interactive.md, "C export").
+PARAMETERS = ("lead_m_per_turn", "z0_m", "gain", "torque_low_Nmm", "torque_high_Nmm")
+SCALING_PARAMETERS = ("gain", "torque_low_Nmm", "torque_high_Nmm")
 OUTPUTS = ("z_m", "v_m_s", "F_N", "phase", "T_ref_Nmm", "T_cmd_Nmm", "unrenderable_Nmm", "unrenderable",
            "feedback_gated", "alpha", "ruptured_layer")
 
@@ -66,6 +71,11 @@ class NeedleDriver:
     def angle_rad(self, z_m):
         """The inverse mapping θ = 2π(z − z0)/lead [rad]."""
         return (np.asarray(z_m, dtype=float) - self.z0_m) / self.m_per_rad
+
+
+def session_scaling(scaling: Scaling, values) -> SimpleNamespace:
+    """The scaling with its gain and range taken from ``values`` (numbers or symbols), its signal kept."""
+    return SimpleNamespace(signal=scaling.signal, **dict(zip(SCALING_PARAMETERS, values)))
 
 
 def physical_torque(signal, scaling: Scaling, ops):
@@ -161,6 +171,7 @@ class InteractiveNeedle:
 
     mode = "needle"
     outputs = OUTPUTS
+    parameters = PARAMETERS
     model: NeedleModel
     driver: NeedleDriver
     scaling: Scaling
@@ -179,11 +190,22 @@ class InteractiveNeedle:
         z = float(self.driver.depth_m(theta_rad))
         return [z, 0.0, *self.model.initial_state(z).values, *hhc.initial_state(self.controller)]
 
-    def step(self, state, inputs, ops=PythonMath):
-        """One sample in plain Python (``ops=PythonMath``) or over another math namespace."""
+    def parameter_vector(self) -> list[float]:
+        """The case's values of :data:`PARAMETERS`."""
+        return [self.driver.lead_m_per_turn, self.driver.z0_m,
+                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS]]
+
+    def step(self, state, inputs, ops=PythonMath, parameters=None):
+        """One sample in plain Python (``ops=PythonMath``) or over another math namespace; ``parameters``
+        (:data:`PARAMETERS`, numbers or symbols) replace the case's mapping and scaling."""
         if ops is PythonMath:
             state, inputs = [float(value) for value in state], [float(value) for value in inputs]
-        return interactive_step(state, inputs, self.model, self.driver, self.scaling, self.controller, self.tables,
+        driver, scaling = self.driver, self.scaling
+        if parameters is not None:
+            lead, z0 = parameters[0], parameters[1]
+            driver = SimpleNamespace(z0_m=z0, m_per_rad=lead / (2.0 * math.pi))
+            scaling = session_scaling(self.scaling, parameters[2:])
+        return interactive_step(state, inputs, self.model, driver, scaling, self.controller, self.tables,
                                 self.dt_s, ops)
 
     @cached_property

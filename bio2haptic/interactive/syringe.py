@@ -31,7 +31,7 @@ from ..control import hhc
 from ..control.hhc import HHCParameters
 from ..control.tables import HHCTables
 from ..reference import Scaling
-from .step import INPUTS, brake_render
+from .step import INPUTS, SCALING_PARAMETERS, brake_render, session_scaling
 
 # Nominal inner diameters [mm] as syringe-pump makers tabulate them (Hamilton 1700/1000 gastight
 # series; BD plastic Luer-lock), e.g. in the syringe tables of Harvard Apparatus and New Era pump
@@ -43,6 +43,7 @@ BORE_RANGE_MM = (0.1, 30.0)
 OUTPUTS = ("V_m3", "Q_m3_s", "p_Pa", "phase", "T_ref_Nmm", "T_cmd_Nmm", "unrenderable_Nmm", "unrenderable",
            "feedback_gated", "alpha", "backflow_m3_s", "backflow_m3")
 PHASES = ("relaxation", "infusion", "withdrawal", "backflow")
+PARAMETERS = ("lead_m_per_turn", "plunger_area_m2", *SCALING_PARAMETERS)  # taken at run time by the C export
 # Karnopp stick band of the knob: below one count of an 8000 count/rev encoder in 80 ms the knob is
 # held (the simulated brake's stick gives ω = 0 exactly; docs/interactive.md).
 STICK_SPEED_RAD_S = 0.01
@@ -146,6 +147,7 @@ class InteractiveSyringe:
 
     mode = "syringe"
     outputs = OUTPUTS
+    parameters = PARAMETERS
     model: InfusionModel
     driver: SyringeDriver
     scaling: Scaling
@@ -171,24 +173,34 @@ class InteractiveSyringe:
         """Tissue at rest (zero pressure), nothing refluxed; HHC at rest."""
         return [*np.zeros(self.model.unknowns), 0.0, *hhc.initial_state(self.controller)]
 
-    def step(self, state, inputs, ops=CasadiMath):
-        """One sample on CasADi symbols: ``(state, outputs)`` as :data:`OUTPUTS`."""
+    def parameter_vector(self) -> list[float]:
+        """The case's values of :data:`PARAMETERS`."""
+        return [self.driver.lead_m_per_turn, self.driver.plunger_area_m2,
+                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS]]
+
+    def step(self, state, inputs, ops=CasadiMath, parameters=None):
+        """One sample on CasADi symbols: ``(state, outputs)`` as :data:`OUTPUTS`; ``parameters``
+        (:data:`PARAMETERS`) replace the case's mapping and scaling."""
         n = self.model.unknowns
         pressure, backflow_volume, controller_state = state[:n], state[n], list(state[n + 1:])
         theta, omega, measured = inputs
-        flow = self.driver.m3_per_rad * omega
+        m3_per_rad, scaling = self.driver.m3_per_rad, self.scaling
+        if parameters is not None:
+            m3_per_rad = parameters[0] * parameters[1] / (2.0 * math.pi)
+            scaling = session_scaling(self.scaling, parameters[2:])
+        flow = m3_per_rad * omega
         new_pressure, outflows = self.infusion_step(ca.vertcat(*pressure), flow)
         tip, backflow = new_pressure[0], outflows[1]
         moving = ops.fabs(omega) > STICK_SPEED_RAD_S
         controller_new, reference, command, unrenderable, alpha = brake_render(
-            tip, omega, moving, measured, 0.0, controller_state, self.scaling, self.controller, self.tables, ops)
+            tip, omega, moving, measured, 0.0, controller_state, scaling, self.controller, self.tables, ops)
         # the track is open above its opening pressure (the backflow mechanism's softplus is centred there)
         track_open = "backflow" in self.model.mechanisms and tip > self.model.parameters.backflow_opening_Pa
         phase = ops.where(ops.all_of(track_open, flow >= 0.0), 3.0,
                           ops.where(moving, ops.where(flow > 0.0, 1.0, 2.0), 0.0))
         backflow_volume = backflow_volume + self.dt_s * backflow
         new_state = [*ca.vertsplit(new_pressure), backflow_volume, *controller_new]
-        outputs = [self.driver.m3_per_rad * theta, flow, tip, phase, reference, command, unrenderable,
+        outputs = [m3_per_rad * theta, flow, tip, phase, reference, command, unrenderable,
                    ops.where(unrenderable > 1e-9, 1.0, 0.0), ops.where(moving, 0.0, 1.0), alpha, backflow,
                    backflow_volume]
         return new_state, outputs
