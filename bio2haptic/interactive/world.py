@@ -116,7 +116,8 @@ class World:
             z, v = depth_program(self.operator.intent, driver.z0_m, t_s)
             theta_d, omega_d = (z - driver.z0_m) / driver.m_per_rad, v / driver.m_per_rad
         inputs = np.vstack([np.zeros(samples), theta_d[lagged], omega_d, noise, t_s])
-        rows = np.empty((samples, len(self.interactive.outputs) + len(MOTION) + 1))
+        # zeros: the first block's perceived angles are row 0's angle, the initial θ = 0, before row 0 is written
+        rows = np.zeros((samples, len(self.interactive.outputs) + len(MOTION) + 1))
         theta_column = len(self.interactive.outputs)
         state = self.initial_state()
         for begin in range(0, samples, self.block):
