@@ -107,8 +107,9 @@ def c_step_time(folder: Path, calls: int, runs: int) -> None:
         export_interactive_c(name, interactive, out)
         (out / "timing_main.c").write_text(TIMING_MAIN)
         binary = out / "timing"
-        built = subprocess.run([compiler, "-std=c99", "-O2", str(out / "timing_main.c"), str(out / "interactive.c"),
-                                str(out / "interactive_core.c"), "-lm", "-o", str(binary)], capture_output=True, text=True)
+        sources = [str(out / name) for name in ("timing_main.c", "interactive.c", "interactive_core.c")]
+        built = subprocess.run([compiler, "-std=c99", "-O2", *sources, "-lm", "-o", str(binary)],
+                               capture_output=True, text=True)
         if built.returncode != 0:
             sys.exit(f"building the timing program failed:\n{built.stderr}")
         times = [float(subprocess.run([str(binary), str(calls), str(turns)], check=True, capture_output=True,

@@ -48,7 +48,8 @@ SECTIONS = {
 }
 INTERACTIVE_MODES = {"needle": "needle", "syringe": "infusion"}  # mode -> the case kind it drives
 INTERACTIVE_KEYS = {"needle": ({"mode", "lead_mm_per_turn", "z0_m"}, {"mode", "lead_mm_per_turn", "z0_m"}),
-                    "syringe": ({"mode", "lead_mm_per_turn"}, {"mode", "lead_mm_per_turn", "syringe", "syringe_bore_mm"})}
+                    "syringe": ({"mode", "lead_mm_per_turn"},
+                                {"mode", "lead_mm_per_turn", "syringe", "syringe_bore_mm"})}
 # A lead screw turned by the fingers: 2-10 mm of needle travel per turn; a syringe driver's plunger
 # screw 0.1-5 mm per turn (docs/interactive.md).
 LEAD_RANGE_MM_PER_TURN = {"needle": (2.0, 10.0), "syringe": (0.1, 5.0)}

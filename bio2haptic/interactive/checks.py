@@ -82,9 +82,9 @@ def give_way_check(table: pd.DataFrame, sealed_reference_Nmm: np.ndarray | None)
             "message": f"track open from {t[open_track][0]:.2f} s; at {t[index]:.2f} s the sealed track would give "
                        f"{sealed_reference_Nmm[index]:.1f} N mm, the open one {rendered[index]:.1f} N mm: "
                        f"{100 * relative[index]:.1f} % = {relative[index] / JND:.2f} JND",
-            "opened_s": float(t[open_track][0]), "t_s": float(t[index]), "sealed_Nmm": float(sealed_reference_Nmm[index]),
-            "open_Nmm": float(rendered[index]), "relative_change": float(relative[index]),
-            "jnd_steps": float(relative[index] / JND)}
+            "opened_s": float(t[open_track][0]), "t_s": float(t[index]),
+            "sealed_Nmm": float(sealed_reference_Nmm[index]), "open_Nmm": float(rendered[index]),
+            "relative_change": float(relative[index]), "jnd_steps": float(relative[index] / JND)}
 
 
 def rendering_fidelity(table: pd.DataFrame) -> dict:

@@ -94,8 +94,9 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
     started = time.perf_counter()
     interactive = interactive_step(case, actuator)
     if operator.intent.kind in PROGRAMS and operator.intent.kind != INTENT_OF_MODE[interactive.mode]:
-        raise ParameterError(f"the {interactive.mode} driver takes an operator with a {INTENT_OF_MODE[interactive.mode]!r} "
-                             f"or 'torque' intent, got {operator.intent.kind!r} ({operator.path})")
+        raise ParameterError(f"the {interactive.mode} driver takes an operator with a "
+                             f"{INTENT_OF_MODE[interactive.mode]!r} or 'torque' intent, got {operator.intent.kind!r} "
+                             f"({operator.path})")
     plant = knob(actuator)[0]
     dt = plant.dt_s
     samples = int(round(operator.duration_s() / dt)) + 1
@@ -173,7 +174,8 @@ def _mapping(interactive) -> dict:
                 "description": "V = A*lead*theta/(2 pi), Q = A*lead*omega/(2 pi)",
                 "mechanisms": sorted(interactive.model.mechanisms), "scaling": interactive.scaling.describe()}
     return {"mode": "needle", "lead_mm_per_turn": lead_mm, "z0_m": driver.z0_m,
-            "description": "z = z0 + lead*theta/(2 pi), v = lead*omega/(2 pi)", "scaling": interactive.scaling.describe()}
+            "description": "z = z0 + lead*theta/(2 pi), v = lead*omega/(2 pi)",
+            "scaling": interactive.scaling.describe()}
 
 
 def _motion(interactive, table) -> dict:

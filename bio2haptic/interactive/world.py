@@ -109,7 +109,7 @@ class World:
 
     def run(self, t_s: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """One row per sample: interactive outputs, :data:`MOTION`, mode code."""
-        samples, dt, driver = t_s.size, self.plant.dt_s, self.interactive.driver
+        samples, driver = t_s.size, self.interactive.driver
         lagged = np.maximum(np.arange(samples) - self.delay, 0)
         theta_d = omega_d = np.zeros(samples)
         if self.operator.intent.kind in PROGRAMS:
