@@ -103,7 +103,7 @@ def c_step_time(folder: Path, calls: int, runs: int) -> None:
         return
     for name, turns in (("needle_interactive", 1.6), ("infusion_interactive", 4.0)):
         out = folder / name
-        interactive = play.interactive_step(load_case(name))
+        interactive = play.interactive_for(load_case(name))
         export_interactive_c(name, interactive, out)
         (out / "timing_main.c").write_text(TIMING_MAIN)
         binary = out / "timing"
@@ -121,7 +121,7 @@ def c_step_time(folder: Path, calls: int, runs: int) -> None:
 
 def latency() -> None:
     """Two replays of the same insertion, one with the encoder 0.2 mm deeper from sample k0 on."""
-    interactive = play.interactive_step(load_case("needle_interactive"))
+    interactive = play.interactive_for(load_case("needle_interactive"))
     plant, driver, dt = knob()[0], interactive.driver, interactive.dt_s
     z = np.arange(-0.001, 0.005, 0.002 * dt)  # 2 mm/s
     k0 = int(np.searchsorted(z, 0.003))  # past the pia, in white matter

@@ -310,9 +310,9 @@ def _export_interactive(args: argparse.Namespace) -> None:
         raise ValueError("--tables applies to the HHC export; --interactive uses the knob model's identified tables")
     case = load_case(args.interactive)
     from .interactive.export_c import export_interactive_c
-    from .interactive.play import interactive_step
+    from .interactive.play import interactive_for
 
-    interactive = interactive_step(case)
+    interactive = interactive_for(case)
     out = args.out or Path(f"interactive_{case.name}_c")
     files = export_interactive_c(case.name, interactive, out, force=args.force)
     values = ", ".join(f"{name} = {value:g}" for name, value in zip(interactive.parameters,

@@ -44,7 +44,7 @@ def default_play(case):
 
 
 def test_online_step_equals_the_batch_model(case):
-    interactive = play.interactive_step(case)
+    interactive = play.interactive_for(case)
     motion = NeedleMotion.standard(depth_m=0.006, speed_m_s=0.002, hold_s=0.5, start_m=-0.001, rest_s=0.1)
     batch = interactive.model.simulate(motion)
     theta = interactive.driver.angle_rad(motion.z_m)
@@ -199,5 +199,5 @@ def test_the_interactive_step_needs_physical_scaling(case):
 
     normalized = dataclasses.replace(case, scaling={"mode": "normalized"})
     with pytest.raises(ParameterError, match="physical force scaling"):
-        play.interactive_step(normalized)
+        play.interactive_for(normalized)
     assert pipeline.case_scaling(case).mode == "physical"

@@ -30,7 +30,7 @@ def _knob_motion(samples: int, turns: float, seed: int):
 @pytest.mark.parametrize("case_name, turns, signal", [("needle_interactive", 1.6, "F_N"),
                                                        ("infusion_interactive", 4.0, "p_Pa")])
 def test_exported_interactive_step_matches_python_to_1e_9(tmp_path, case_name, turns, signal):
-    interactive = play.interactive_step(load_case(case_name))
+    interactive = play.interactive_for(load_case(case_name))
     files = export_interactive_c(case_name, interactive, tmp_path)
     assert sorted(path.name for path in files) == sorted(FILES)
     core = (tmp_path / "interactive_core.c").read_text()

@@ -29,7 +29,7 @@ def case():
 
 @pytest.fixture(scope="module")
 def interactive(case):
-    return play.interactive_step(case)
+    return play.interactive_for(case)
 
 
 def test_online_step_matches_the_batch_solver_at_1_kHz(interactive):

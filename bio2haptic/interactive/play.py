@@ -58,7 +58,7 @@ class Play:
     files: tuple[Path, ...] = ()
 
 
-def interactive_step(case: Case, actuator: str = KNOB_ACTUATOR, mechanisms=None):
+def interactive_for(case: Case, actuator: str = KNOB_ACTUATOR, mechanisms=None):
     """The interactive step (needle or syringe driver) of a case with an ``[interactive]`` table, on the knob's
     HHC; ``mechanisms`` overrides a syringe case's infusion mechanisms."""
     if case.interactive is None:
@@ -92,7 +92,7 @@ def simulate(case: Case, operator: Operator, *, actuator: str = KNOB_ACTUATOR, s
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
     started = time.perf_counter()
-    interactive = interactive_step(case, actuator)
+    interactive = interactive_for(case, actuator)
     if operator.intent.kind in PROGRAMS and operator.intent.kind != INTENT_OF_MODE[interactive.mode]:
         raise ParameterError(f"the {interactive.mode} driver takes an operator with a "
                              f"{INTENT_OF_MODE[interactive.mode]!r} or 'torque' intent, got {operator.intent.kind!r} "
@@ -191,7 +191,7 @@ def _mode_checks(case, interactive, table, actuator) -> list[dict]:
         return [checks.puncture_check(table)]
     sealed = None
     if "backflow" in interactive.model.mechanisms:  # the same knob motion against a sealed track
-        without = interactive_step(case, actuator, sorted(interactive.model.mechanisms - {"backflow"}))
+        without = interactive_for(case, actuator, sorted(interactive.model.mechanisms - {"backflow"}))
         sealed = without.replay(table["theta_rad"], table["omega_rad_s"], table["T_Nmm"])["T_ref_Nmm"]
     return [checks.pressure_rise_check(table), checks.give_way_check(table, sealed)]
 
