@@ -33,9 +33,10 @@ from ..control.tables import HHCTables
 from ..reference import Scaling
 from .step import INPUTS, SCALING_PARAMETERS, brake_render, session_scaling
 
-# Nominal inner diameters [mm] as syringe-pump makers tabulate them (Hamilton 1700/1000 gastight
-# series; BD plastic Luer-lock), e.g. in the syringe tables of Harvard Apparatus and New Era pump
-# manuals. Check the bore of the syringe in use: makers' tables differ by a few per cent.
+# Nominal inner diameters [mm] (Hamilton 1700/1000 gastight series; BD plastic Luer-lock) as the
+# syringe tables of syringe-pump manuals list them (e.g. Harvard Apparatus, New Era Pump Systems);
+# not checked here against a maker's drawing, and the tables differ by a few per cent: measure the
+# bore of the syringe in use, or give syringe_bore_mm.
 SYRINGE_BORES_MM = {"hamilton_10ul": 0.485, "hamilton_25ul": 0.729, "hamilton_50ul": 1.03, "hamilton_100ul": 1.457,
                     "hamilton_250ul": 2.304, "hamilton_500ul": 3.256, "hamilton_1ml": 4.608, "bd_1ml": 4.699,
                     "bd_3ml": 8.585, "bd_5ml": 11.99, "bd_10ml": 14.43}
@@ -47,7 +48,7 @@ PARAMETERS = ("lead_m_per_turn", "plunger_area_m2", *SCALING_PARAMETERS)  # take
 # Karnopp stick band of the knob: below one count of an 8000 count/rev encoder in 80 ms the knob is
 # held (the simulated brake's stick gives ω = 0 exactly; docs/interactive.md).
 STICK_SPEED_RAD_S = 0.01
-NEWTON_ITERATIONS = 1  # from the previous pressures; a second changes the tip pressure by < 1e-6 relative (test)
+NEWTON_ITERATIONS = 1  # from the previous pressures: the exact implicit-Euler step to < 1e-6 relative (test)
 SUPPORTED_MECHANISMS = frozenset({"strain_dependent_permeability", "cavity_compliance", "backflow"})
 
 
