@@ -70,25 +70,32 @@ def _build_parser() -> argparse.ArgumentParser:
 
     play = commands.add_parser(
         "play",
-        help="simulate a virtual operator turning the knob through an interactive needle case",
-        description="The knob's angle drives the needle depth (the case's [interactive] table); the tissue force "
-        "is rendered as brake torque by the HHC on the actuator model while a virtual hand (impedance, reaction "
-        "time) follows its intent. Writes play.csv, report.json (passivity share, puncture check) and figure.png.",
+        help="simulate a virtual operator turning the knob through an interactive needle or syringe case",
+        description="The knob's angle drives the needle depth or a syringe's plunger (the case's [interactive] "
+        "table); the tissue force or tip pressure is rendered as brake torque by the HHC on the actuator model "
+        "while a virtual hand (impedance, reaction time) follows its intent. Writes play.csv, report.json "
+        "(passivity share, perceptual checks) and figure.png.",
     )
     play.add_argument("case", metavar="CASE", help="an interactive case name (e.g. needle_interactive) or .toml file")
-    play.add_argument("--operator", default="hand_default", metavar="NAME|FILE.toml",
-                      help="the virtual operator: hand impedance and intent (default: hand_default)")
+    play.add_argument("--operator", default=None, metavar="NAME|FILE.toml",
+                      help="the virtual operator: hand impedance and intent (default: hand_default for a needle "
+                           "case, hand_syringe for a syringe case)")
     play.add_argument("--seed", type=int, default=0, help="seed of the knob model's sensor noise (default 0)")
     play.add_argument("--out", type=Path, default=None, help="output folder (default: play_<case>)")
     play.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     export = commands.add_parser(
         "export-c",
-        help="write the HHC step as self-contained C99 for the real-time target",
+        help="write the HHC step (or a case's interactive step) as self-contained C99 for the real-time target",
         description="Generate hhc_core.c, hhc.h, hhc.c and example_main.c from the same definition as the Python "
-        "controller, with the look-up tables and Table II parameters baked in.",
+        "controller, with the look-up tables and Table II parameters baked in. With --interactive CASE: the "
+        "case's interactive step (tissue model, mapping, scaling, passivity, HHC) as interactive_core.c, "
+        "interactive.h, interactive.c and example_main.c, the session's mapping and scaling a run-time vector.",
     )
-    export.add_argument("--out", type=Path, default=Path("hhc_c"), help="output folder (default hhc_c)")
+    export.add_argument("--out", type=Path, default=None,
+                        help="output folder (default hhc_c, or interactive_<case>_c with --interactive)")
+    export.add_argument("--interactive", metavar="CASE", default=None,
+                        help="export this interactive case's step instead of the HHC alone")
     export.add_argument("--tables", type=Path, default=None,
                         help="HHC tables from 'bio2haptic identify' (default: identified from the actuator model)")
     export.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -265,13 +272,16 @@ def _play(args: argparse.Namespace) -> None:
     case = load_case(args.case)
     from .interactive import play, operator  # after the case was checked: bad input is refused at once
 
-    operator.load_operator(args.operator)
+    if args.operator is not None:
+        operator.load_operator(args.operator)
     played = play.play_case(case, args.out or Path(f"play_{case.name}"), operator=args.operator, force=args.force,
                             seed=args.seed)
     report = played.report
     print(f"case            {case.name}: {case.title}")
-    print(f"mapping         {report['mapping']['description']}, lead {report['mapping']['lead_mm_per_turn']:g} "
-          f"mm/turn; {report['mapping']['scaling']}")
+    mapping = report["mapping"]
+    syringe = f", {mapping['syringe_bore_mm']:g} mm bore" if mapping["mode"] == "syringe" else ""
+    print(f"mapping         {mapping['description']}, lead {mapping['lead_mm_per_turn']:g} mm/turn{syringe}; "
+          f"{mapping['scaling']}")
     print(f"operator        {report['operator']['file']} ({report['operator']['intent']} intent)")
     by_phase = ", ".join(f"{phase} {amount:.1f}" for phase, amount in report["passivity"]["by_phase_Nmm_s"].items())
     print(f"passivity       {100 * report['passivity']['unrenderable_share']:.1f} % of the tissue torque could not "
@@ -288,13 +298,34 @@ def _export_c(args: argparse.Namespace) -> None:
     from .control.tables import HHCTables
     from .knob import load_knob
 
+    if args.interactive is not None:
+        _export_interactive(args)
+        return
+    out = args.out or Path("hhc_c")
     _, parameters, tables = load_knob()
     if args.tables is not None:
         tables = HHCTables.from_toml(args.tables)
-    files = export_c(parameters, tables, args.out, force=args.force)
+    files = export_c(parameters, tables, out, force=args.force)
     print(f"tables          {tables.source}")
     print(f"wrote           {', '.join(str(path) for path in files)}")
-    print(f"build           cc -std=c99 -O2 {args.out}/example_main.c {args.out}/hhc.c {args.out}/hhc_core.c -lm")
+    print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/hhc.c {out}/hhc_core.c -lm")
+
+
+def _export_interactive(args: argparse.Namespace) -> None:
+    if args.tables is not None:
+        raise ValueError("--tables applies to the HHC export; --interactive uses the knob model's identified tables")
+    case = load_case(args.interactive)
+    from .interactive.export_c import export_interactive_c
+    from .interactive.play import interactive_for
+
+    interactive = interactive_for(case)
+    out = args.out or Path(f"interactive_{case.name}_c")
+    files = export_interactive_c(case.name, interactive, out, force=args.force)
+    values = ", ".join(f"{name} = {value:g}" for name, value in zip(interactive.parameters,
+                                                                    interactive.parameter_vector()))
+    print(f"case            {case.name} ({interactive.mode} driver); parameters {values}")
+    print(f"wrote           {', '.join(str(path) for path in files)}")
+    print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
 def _load_key(args: argparse.Namespace) -> bytes:

@@ -44,7 +44,7 @@ def default_play(case):
 
 
 def test_online_step_equals_the_batch_model(case):
-    interactive = play.interactive_needle(case)
+    interactive = play.interactive_for(case)
     motion = NeedleMotion.standard(depth_m=0.006, speed_m_s=0.002, hold_s=0.5, start_m=-0.001, rest_s=0.1)
     batch = interactive.model.simulate(motion)
     theta = interactive.driver.angle_rad(motion.z_m)
@@ -54,7 +54,40 @@ def test_online_step_equals_the_batch_model(case):
     assert scale > 0.01  # the membrane was pressed and ruptured: a real comparison
     np.testing.assert_allclose(online["F_N"], batch.force_N, rtol=1e-9, atol=1e-9 * scale)
     np.testing.assert_allclose(online["z_m"], motion.z_m, rtol=0, atol=1e-12)
-    assert set(play.phase_names(online["phase"])) >= {"contact", "puncture", "insertion", "hold", "retraction"}
+    assert set(interactive.phase_names(online["phase"])) >= {"contact", "puncture", "insertion", "hold", "retraction"}
+
+
+TORQUE_INTENT = ('[intent]\nkind = "torque"\npush_Nmm = 250.0\nstop_depth_m = 0.003\nhold_s = 0.3\n'
+                 'retract_to_m = 0.0\nduration_s = 3.0\n')
+
+
+@pytest.mark.parametrize("replace", [
+    {PROGRAM_LINE: program(1.5, 0.003)},  # depth program, 0.15 s reaction time: blocks of 150 samples
+    {PROGRAM_LINE: program(1.5, 0.003), "reaction_time_s = 0.15": "reaction_time_s = 0.0"},  # no delay
+    {DEFAULT[DEFAULT.index("[intent]"):]: TORQUE_INTENT},  # push, hold, retract, rest
+], ids=["program", "no-delay", "torque"])
+def test_the_rolled_world_equals_the_reference_loop(case, tmp_path, replace):
+    operator = load_operator(operator_file(tmp_path, "hand", replace))
+    reference = play.simulate(case, operator, engine="python").table
+    for engine in ("compiled", "casadi"):
+        rolled = play.simulate(case, operator, engine=engine).table
+        assert list(rolled.columns) == list(reference.columns)
+        for name in ("phase", "operator"):
+            assert (rolled[name] == reference[name]).all(), name
+        # the sensor error's sign follows the torque transmitted in the period before the reading; where that
+        # torque is zero (to a denormal) the sign is arbitrary
+        loaded = np.abs(np.concatenate([[1.0], reference["T_shaft_Nmm"].to_numpy()[:-1]])) > 1e-300
+        for name in reference.columns.drop(["phase", "operator"]):
+            expected, got = reference[name].to_numpy(), rolled[name].to_numpy()
+            if name == "T_Nmm":
+                expected, got = expected[loaded], got[loaded]
+            scale = max(np.max(np.abs(expected)), 1e-12)
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9 * scale, err_msg=f"{engine}: {name}")
+    assert reference["z_m"].max() > 0.0025  # the knob really drove the needle into the tissue
+    if "[intent]" not in next(iter(replace)):
+        assert set(reference["operator"]) == {"program"}
+    else:
+        assert set(reference["operator"]) == {"push", "hold", "retract", "rest"}
 
 
 @pytest.mark.parametrize("stiffness", ["5000.0", "200.0"])
@@ -115,7 +148,7 @@ def test_play_writes_all_outputs(tmp_path, capsys):
     written = sorted(path.name for path in (tmp_path / "out").iterdir())
     assert written == ["figure.png", "play.csv", "report.json"]
     header = (tmp_path / "out" / "play.csv").read_text().splitlines()[0].split(",")
-    assert header == list(play.COLUMNS)
+    assert header == list(play.COLUMNS["needle"])
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert "unrenderable_share" in report["passivity"]
     assert cli.main(["play", "needle_interactive", "--operator", str(operator), "--out", str(tmp_path / "out")]) == 2
@@ -166,5 +199,5 @@ def test_the_interactive_step_needs_physical_scaling(case):
 
     normalized = dataclasses.replace(case, scaling={"mode": "normalized"})
     with pytest.raises(ParameterError, match="physical force scaling"):
-        play.interactive_needle(normalized)
+        play.interactive_for(normalized)
     assert tissue.case_scaling(case).mode == "physical"
