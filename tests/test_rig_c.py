@@ -1,9 +1,9 @@
 """The C rig (rig_c/) against the Python RigCore, side by side on a virtual clock.
 
 Both get the same key and the same rig secret, so their challenges, session keys and every
-datagram they send must be the same bytes; ``rig_c_binding.Twin`` checks duty, datagrams,
-state and counters after every call. The C library is built here with the system compiler
-(``make -C rig_c``); its own test program runs under AddressSanitizer and UBSan.
+datagram they send must be the same bytes; ``rig_engines.Twin`` checks duty, datagrams,
+state and counters after every call. The C library is the one ``rig-sim --engine c`` loads
+(``bio2haptic.rig.c_build``); its own test program runs under AddressSanitizer and UBSan.
 """
 
 import hashlib
@@ -24,7 +24,10 @@ from bio2haptic.rig.host import HostSession
 from bio2haptic.rig.memory import MemoryNetwork, VirtualClock
 from bio2haptic.rig.simulator import CompiledController
 
-from rig_c_binding import CRig, Proportional, Twin, load, make, unavailable
+from bio2haptic.rig import c_build
+from bio2haptic.rig.c_engine import CRigCore
+
+from rig_engines import Proportional, Twin, make, require
 
 KEY = b"test-key-0123456789abcdef"
 SECRET = bytes(range(32))
@@ -34,19 +37,28 @@ SINE = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.0, 1e-3))  # sta
 
 
 @pytest.fixture(scope="module")
-def build(tmp_path_factory):
+def hhc():
+    plant_model, parameters, tables = pipeline.knob()
+    return make_controller("hhc", parameters, tables)
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory, hhc):
+    require("c", hhc)
     directory = tmp_path_factory.mktemp("rig_c")
-    reason = unavailable(directory)
-    if reason is not None:
-        pytest.skip(f"C rig library not built: {reason}")
     built = make(directory, "all")
     assert built.returncode == 0, built.stdout + built.stderr
     return directory
 
 
 @pytest.fixture(scope="module")
-def lib(build):
-    return load(build / "libb2h_rig.so")
+def lib(hhc):
+    require("c", hhc)
+    return c_build.library(hhc)
+
+
+def CRig(lib, key, secret, controller="proportional"):
+    return CRigCore(key, lib, secret=secret, controller=controller)
 
 
 def twin(lib, secret=SECRET):
@@ -239,10 +251,8 @@ def test_at_most_four_hellos_are_answered_per_period_by_both(lib):
     assert len(rigs.receive(hellos[5], HOST, 0.501)) == 1  # a new period, a new allowance
 
 
-def test_the_exported_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib):
-    plant_model, parameters, tables = pipeline.knob()
-    hhc = make_controller("hhc", parameters, tables)
-    rigs = Twin(RigCore(KEY, CompiledController(hhc), secret=SECRET), CRig(lib, KEY, SECRET, controller="hhc"),
+def test_the_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib, hhc):
+    rigs = Twin(RigCore(KEY, CompiledController(hhc), secret=SECRET), CRig(lib, KEY, SECRET, controller="built-in"),
                 exact=False, atol=1e-9)
     link = Link(rigs)
     reference = np.concatenate([SINE, np.full(300, 240.0), SINE[::-1]])

@@ -1,4 +1,8 @@
-"""A simulated rig: the protocol's state machine (``core.RigCore``) around the knob's actuator model.
+"""A simulated rig: the protocol's state machine around the knob's actuator model.
+
+The state machine is ``core.RigCore`` (``engine="python"``) or the C rig library of rig_c/
+(``engine="c"``, :mod:`.c_engine`, built on demand with the same controller inside); both
+take the same datagrams and clock and return the same duty.
 
 ``SimulatedRig.step(now_s, datagrams)`` is one 1 ms period on any clock: the tests drive it
 on a virtual clock through ``memory.MemoryNetwork``; ``UdpRig`` drives the very same object
@@ -26,6 +30,8 @@ from ..actuator.plant import ActuatorModel
 from ..loop import Controller
 from . import protocol as p
 from .core import RigCore, RigCounters
+
+ENGINES = ("python", "c")
 
 SESSION_BATCH = 64  # datagrams read per tick from the session's socket at most
 PUBLIC_BATCH = 64  # ... and from the public port while idle
@@ -79,6 +85,21 @@ class CompiledController:
         return float(outputs[0]), bool(outputs[self._saturated] > 0.5), bool(outputs[self._invalid] > 0.5)
 
 
+def check_engine(engine: str) -> str:
+    if engine not in ENGINES:
+        raise ParameterError(f"the rig engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    return engine
+
+
+def make_core(engine: str, key: bytes, controller: Controller, **core_options):
+    """The rig's state machine: ``RigCore`` in Python, or the C library with ``controller`` built in."""
+    if check_engine(engine) == "python":
+        return RigCore(key, CompiledController(controller), **core_options)
+    from . import c_build, c_engine
+
+    return c_engine.CRigCore(key, c_build.library(controller), **core_options)
+
+
 class SimulatedRig:
     """The rig's logic on the knob's actuator model, one period per :meth:`step`.
 
@@ -87,9 +108,9 @@ class SimulatedRig:
     """
 
     def __init__(self, key: bytes, controller: Controller, plant: ActuatorModel, *, seed: int = 0,
-                 log_duty: bool = False, **core_options):
+                 log_duty: bool = False, engine: str = "python", **core_options):
         self.plant = plant
-        self.core = RigCore(key, CompiledController(controller), period_s=plant.dt_s, **core_options)
+        self.core = make_core(engine, key, controller, period_s=plant.dt_s, **core_options)
         self._plant_step = _buffered(plant.step_function)
         self.plant_state = np.array(plant.initial_state(), dtype=float)
         self.measured_Nmm, self.coil_C = 0.0, float("nan")
@@ -124,13 +145,18 @@ class UdpRig:
     """A :class:`SimulatedRig` behind UDP, ticking against the wall clock."""
 
     def __init__(self, key: bytes, controller: Controller, plant: ActuatorModel, *, host: str = "127.0.0.1",
-                 port: int = 0, seed: int = 0, log_duty: bool = False, **core_options):
+                 port: int = 0, seed: int = 0, log_duty: bool = False, engine: str = "python", **core_options):
+        check_engine(engine)
         self.public = self._socket(host, port)
         self.host = host
         self.address = self.public.getsockname()
         self.session_socket: socket.socket | None = None
-        self.rig = SimulatedRig(key, controller, plant, seed=seed, log_duty=log_duty, open_channel=self._open,
-                                close_channel=self._close, **core_options)
+        try:
+            self.rig = SimulatedRig(key, controller, plant, seed=seed, log_duty=log_duty, engine=engine,
+                                    open_channel=self._open, close_channel=self._close, **core_options)
+        except BaseException:
+            self.public.close()
+            raise
         self.started_at = time.perf_counter()
         self.realtime = False
 

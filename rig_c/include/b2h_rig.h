@@ -72,6 +72,7 @@ typedef struct {
     uint64_t dropped_auth, dropped_replay, dropped_malformed, dropped_other; /* as in STATUS, unwrapped */
     uint64_t ticks;
     uint64_t outgoing_dropped; /* queue full, or b2h_rig_next_outgoing's buffer too small */
+    uint64_t tags_checked;     /* HMACs computed to check an incoming tag: shows what a flood costs */
 } b2h_rig_counters;
 
 /* A snapshot for the application's display and for tests. */

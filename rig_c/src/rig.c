@@ -303,6 +303,7 @@ static void in_session(b2h_rig *rig, const b2h_packet *packet, const uint8_t *da
         rig->counters.dropped_other++; /* cheap: no HMAC for traffic that is not the session's */
         return;
     }
+    rig->counters.tags_checked++;
     if (!b2h_mac_verify(s->key, data, len)) {
         rig->counters.dropped_auth++;
         return;
@@ -332,7 +333,7 @@ void b2h_rig_on_datagram(b2h_rig *rig, const uint8_t *data, size_t len, const b2
             rig->counters.dropped_other++;
         } else if (packet.type == B2H_HELLO && rig->challenges_left <= 0) {
             rig->counters.dropped_other++;
-        } else if (!b2h_mac_verify(rig->key, data, len)) {
+        } else if (++rig->counters.tags_checked, !b2h_mac_verify(rig->key, data, len)) {
             rig->counters.dropped_auth++;
         } else if (packet.type == B2H_HELLO) {
             on_hello(rig, &packet, sender, now_s);
