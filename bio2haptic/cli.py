@@ -103,6 +103,9 @@ def _build_parser() -> argparse.ArgumentParser:
     rig.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
     rig.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    rig.add_argument("--engine", choices=["python", "c"], default="python",
+                     help="the rig's protocol logic: python (default) or c, the C library of rig_c/ for the "
+                     "real-time target (built on first use; needs a C compiler and libssl-dev)")
 
     streamer = commands.add_parser(
         "stream",
@@ -314,9 +317,9 @@ def _rig_sim(args: argparse.Namespace) -> None:
     key = _load_key(args)
     _check_actuator(args.actuator)
     rig = UdpRig(key, pipeline.knob_controller(args.controller, args.actuator), pipeline.knob(args.actuator)[0],
-                 host=host, port=port, seed=args.seed)
+                 host=host, port=port, seed=args.seed, engine=args.engine)
     print(f"rig-sim listening on udp://{rig.address[0]}:{rig.address[1]} ({args.controller} on {args.actuator}, "
-          "1 kHz); Ctrl-C stops",
+          f"1 kHz, {args.engine} engine); Ctrl-C stops",
           flush=True)
     try:
         counters = rig.run(args.duration_s, realtime=True)

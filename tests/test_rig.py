@@ -2,7 +2,9 @@
 
 Every timing rule (watchdog, lead, replay, flood) is tested on a virtual clock in
 ``test_rig_logic.py``; the tests here check only what scheduling cannot break, and the
-timing figures under load live in ``benchmarks/rig_timing.py``.
+timing figures under load live in ``benchmarks/rig_timing.py``. The tests with a rig run on
+both engines: the Python ``RigCore`` and the C library of rig_c/ (skipped if it cannot be
+built here).
 """
 
 import os
@@ -21,8 +23,11 @@ from bio2haptic import pipeline
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.client import stream
-from bio2haptic.rig.simulator import UdpRig
+from bio2haptic.rig.simulator import SimulatedRig, UdpRig
 from tissue_models.validation import ParameterError
+
+from rig_engines import ENGINES, require
+from rig_engines import records as rig_records
 
 KEY = b"test-key-0123456789abcdef"
 
@@ -74,10 +79,11 @@ def knob():
     return pipeline.knob()
 
 
-@pytest.fixture
-def rig(knob):
+@pytest.fixture(params=ENGINES)
+def rig(knob, request):
     plant, parameters, tables = knob
-    simulator = UdpRig(KEY, make_controller("hhc", parameters, tables), plant, seed=3, log_duty=True)
+    hhc = make_controller("hhc", parameters, tables)
+    simulator = UdpRig(KEY, hhc, plant, seed=3, log_duty=True, engine=require(request.param, hhc))
     stop = threading.Event()
     thread = threading.Thread(target=lambda: simulator.run(should_stop=stop.is_set), daemon=True)
     thread.start()
@@ -197,3 +203,61 @@ def test_stream_refuses_bad_input_in_one_line(tmp_path, capsys):
         assert "cannot listen" in run("rig-sim", "--listen", f"127.0.0.1:{port}", "--key-file", str(good_key),
                                       "--duration-s", "0.1")
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_a_stream_into_the_c_rig_over_loopback_is_what_the_python_rig_does_with_it(knob, tmp_path):
+    """Python host ↔ C rig over loopback, then every period of that run played into the Python rig.
+
+    The two rigs get the same key, rig secret and plant seed, and the Python rig the very
+    datagrams the C rig read in each period, at the same times: so the comparison holds
+    however the scheduler delayed the stream (a late block is late for both).
+    """
+    plant, parameters, tables = knob
+    hhc = make_controller("hhc", parameters, tables)
+    require("c", hhc)
+    secret = bytes(range(7, 39))
+    c_rig = UdpRig(KEY, hhc, plant, seed=3, log_duty=True, engine="c", secret=secret)
+    periods, c_sent = [], []
+    c_step = c_rig.rig.step
+
+    def step(now_s, datagrams=()):
+        periods.append((now_s, list(datagrams)))
+        duty = c_step(now_s, periods[-1][1])
+        c_sent.extend(datagram for datagram, _ in c_rig.core.outbox)
+        return duty
+
+    c_rig.rig.step = step
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: c_rig.run(should_stop=stop.is_set), daemon=True)
+    thread.start()
+    reference = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.5, 1e-3))
+    try:
+        result = stream(reference, f"udp://127.0.0.1:{c_rig.address[1]}", KEY, tmp_path / "c.csv", progress=False)
+    finally:
+        stop.set()
+        thread.join()
+        c_rig.close()
+
+    python_rig = SimulatedRig(KEY, hhc, plant, seed=3, log_duty=True, secret=secret)
+    python_sent = []
+    for now_s, datagrams in periods:
+        python_rig.step(now_s, datagrams)
+        python_sent += [datagram for datagram, _ in python_rig.core.outbox]
+        python_rig.core.outbox = []
+    c_duty, python_duty = np.array(c_rig.rig.duty_log), np.array(python_rig.duty_log)
+    assert c_duty.shape == python_duty.shape and np.all(c_duty[:, 0] == python_duty[:, 0])
+    assert np.abs(c_duty[:, 1] - python_duty[:, 1]).max() <= 1e-9
+    assert np.ptp(c_duty[:, 1]) > 0.3  # the stream really drove the knob
+
+    def telemetry(sent):
+        rows = [parsed for parsed in map(rig_records, sent) if parsed is not None]
+        return np.array([record for _, _, records in rows for record in records])
+
+    c_records, python_records = telemetry(c_sent), telemetry(python_sent)
+    assert c_records.shape == python_records.shape and len(c_records) >= 30
+    np.testing.assert_array_equal(c_records[:, 2], python_records[:, 2])  # the references in use
+    np.testing.assert_array_equal(c_records[:, 4], python_records[:, 4])  # the flags
+    np.testing.assert_allclose(c_records[:, 0], python_records[:, 0], atol=1e-3)  # measured, float32
+    recording = pd.read_csv(tmp_path / "c.csv")  # and the host recorded what the C rig sent
+    assert len(recording) == result.samples_received == len(c_records)
+    np.testing.assert_allclose(recording["T_ref_Nmm"], c_records[:, 2], rtol=1e-6)

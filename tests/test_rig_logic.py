@@ -1,4 +1,8 @@
-"""The rig's protocol logic on a virtual clock: every rule tested to the sample, no sockets, no sleeps."""
+"""The rig's protocol logic on a virtual clock: every rule tested to the sample, no sockets, no sleeps.
+
+Every test that runs a rig runs twice: on the Python ``RigCore`` and on the C library of
+rig_c/ (``engine="c"``; skipped if it cannot be built here), with the same expectations.
+"""
 
 import math
 
@@ -15,6 +19,8 @@ from bio2haptic.rig.host import HostSession
 from bio2haptic.rig.memory import HOST_ADDRESS, RIG_ADDRESS, MemoryNetwork, VirtualLink
 from bio2haptic.rig.simulator import SimulatedRig
 
+from rig_engines import ENGINES, require
+
 KEY = b"test-key-0123456789abcdef"
 SINE = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.0, 1e-3))  # starts at T_lo, within the slew limit
 
@@ -30,8 +36,13 @@ def hhc(knob):
     return make_controller("hhc", parameters, tables)
 
 
-def settled_link(knob, hhc, network=None, seed=3):
-    link = VirtualLink(SimulatedRig(KEY, hhc, knob[0], seed=seed, log_duty=True), network)
+@pytest.fixture(scope="module", params=ENGINES)
+def engine(request, hhc):
+    return require(request.param, hhc)
+
+
+def settled_link(engine, knob, hhc, network=None, seed=3):
+    link = VirtualLink(SimulatedRig(KEY, hhc, knob[0], seed=seed, log_duty=True, engine=engine), network)
     link.run(0.25)  # the plant settles at zero duty, as the offline loop's does
     return link
 
@@ -66,9 +77,9 @@ def handshake(link):
     return host
 
 
-def test_a_stream_records_every_sample_and_matches_the_offline_loop(knob, hhc):
+def test_a_stream_records_every_sample_and_matches_the_offline_loop(engine, knob, hhc):
     plant = knob[0]
-    link = settled_link(knob, hhc)
+    link = settled_link(engine, knob, hhc)
     host = recorded_host(SINE)
     link.stream(host)
     records = table(host)
@@ -82,8 +93,8 @@ def test_a_stream_records_every_sample_and_matches_the_offline_loop(knob, hhc):
     assert host.result().dropped_by_rig == (0, 0, 0, 0)
 
 
-def test_start_waits_for_the_lead_and_never_plays_a_reference_it_has_not_received(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_start_waits_for_the_lead_and_never_plays_a_reference_it_has_not_received(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     link.send_to_rig([host._packet(p.START, p.START_PAYLOAD.pack(30, 0))])  # START before any reference
     link.run(0.005)
@@ -100,8 +111,8 @@ def test_start_waits_for_the_lead_and_never_plays_a_reference_it_has_not_receive
     assert first_played == pytest.approx(min(150.0, 20.0 + 6.0))  # the block's torque under the 6 N mm/ms slew limit
 
 
-def test_lost_and_late_blocks_are_held_and_flagged_never_silent(knob, hhc):
-    link = settled_link(knob, hhc, MemoryNetwork(latency_s=1e-3, jitter_s=0.02, loss=0.1, seed=5))
+def test_lost_and_late_blocks_are_held_and_flagged_never_silent(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc, MemoryNetwork(latency_s=1e-3, jitter_s=0.02, loss=0.1, seed=5))
     host = recorded_host(SINE, lead_s=0.03)
     link.stream(host)
     records = table(host)
@@ -117,11 +128,11 @@ def test_lost_and_late_blocks_are_held_and_flagged_never_silent(knob, hhc):
     np.testing.assert_allclose(records[follows, 2], records[before, 2], atol=0)
 
 
-def test_reordered_and_duplicated_datagrams_inside_the_lead_change_nothing(knob, hhc):
-    clean = settled_link(knob, hhc)
+def test_reordered_and_duplicated_datagrams_inside_the_lead_change_nothing(engine, knob, hhc):
+    clean = settled_link(engine, knob, hhc)
     reference_host = recorded_host(SINE)
     clean.stream(reference_host)
-    shaken = settled_link(knob, hhc, MemoryNetwork(latency_s=1e-3, jitter_s=0.008, duplicate=0.3, seed=2))
+    shaken = settled_link(engine, knob, hhc, MemoryNetwork(latency_s=1e-3, jitter_s=0.008, duplicate=0.3, seed=2))
     host = recorded_host(SINE)
     shaken.stream(host)
     assert shaken.rig.counters.dropped_replay > 10  # the duplicates
@@ -130,8 +141,8 @@ def test_reordered_and_duplicated_datagrams_inside_the_lead_change_nothing(knob,
     assert not np.any(table(host)[:, 4].astype(int) & p.FLAG_HELD)
 
 
-def test_the_watchdog_trips_at_its_time_after_the_last_reference(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_the_watchdog_trips_at_its_time_after_the_last_reference(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     link.send_to_rig([host._packet(p.REFERENCE, p.reference_payload(k, 1000, [200.0] * 10)) for k in (0, 10, 20)]
                      + [host._packet(p.START, p.START_PAYLOAD.pack(30, 0))])
@@ -152,16 +163,16 @@ def test_the_watchdog_trips_at_its_time_after_the_last_reference(knob, hhc):
     assert np.any(flags & p.FLAG_HELD)  # the samples after the last block ran on a held reference
 
 
-def test_an_armed_session_that_never_starts_is_closed(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_an_armed_session_that_never_starts_is_closed(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     handshake(link)
     link.run(2.5)
     assert not link.rig.core.armed and link.rig.core.reason == p.REASON_SETUP_TIMEOUT
 
 
-def run_with_attacker(knob, hhc, attack):
+def run_with_attacker(engine, knob, hhc, attack):
     """A stream with ``attack(link, old_datagrams)`` called every period; returns the host and the link."""
-    link = settled_link(knob, hhc)
+    link = settled_link(engine, knob, hhc)
     old = recorded_host(SINE[:200])
     link.stream(old)
     recorded = [datagram for datagram, sender, _ in link.network.sent if sender == HOST_ADDRESS]
@@ -173,8 +184,8 @@ def run_with_attacker(knob, hhc, attack):
     return host, link
 
 
-def test_an_earlier_sessions_datagrams_cannot_touch_a_later_one(knob, hhc):
-    clean_link = settled_link(knob, hhc)
+def test_an_earlier_sessions_datagrams_cannot_touch_a_later_one(engine, knob, hhc):
+    clean_link = settled_link(engine, knob, hhc)
     clean_link.stream(recorded_host(SINE[:200]))
     clean = recorded_host(SINE)
     clean_link.stream(clean)
@@ -182,25 +193,25 @@ def test_an_earlier_sessions_datagrams_cannot_touch_a_later_one(knob, hhc):
     def replay_everything(link, old):  # the old session byte for byte, ARM and STOP included, over and over
         link.send_to_rig([old[link.rig.counters.ticks % len(old)]], sender=HOST_ADDRESS)
 
-    host, link = run_with_attacker(knob, hhc, replay_everything)
+    host, link = run_with_attacker(engine, knob, hhc, replay_everything)
     assert host.phase == "done" and host.status.reason == p.REASON_END
     np.testing.assert_allclose(table(host)[:, :3], table(clean)[:, :3], atol=0)  # not one sample changed
     counters = link.rig.counters
     assert counters.dropped_other + counters.dropped_replay + counters.dropped_auth > 900
 
 
-def test_an_old_arm_between_arm_and_start_cannot_take_the_session(knob, hhc):
+def test_an_old_arm_between_arm_and_start_cannot_take_the_session(engine, knob, hhc):
     def old_arm_often(link, old):
         arms = [d for d in old if p.peek(d).type in (p.HELLO, p.ARM)]
         link.send_to_rig(arms, sender=("attacker", 1))
 
-    host, link = run_with_attacker(knob, hhc, old_arm_often)
+    host, link = run_with_attacker(engine, knob, hhc, old_arm_often)
     assert host.phase == "done" and sorted(host.rows) == list(range(SINE.size))
     assert link.rig.counters.dropped_other > 0
 
 
-def test_an_old_arm_on_an_idle_rig_is_refused(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_an_old_arm_on_an_idle_rig_is_refused(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     link.stream(recorded_host(SINE[:100]))
     arms = [d for d, sender, _ in link.network.sent if sender == HOST_ADDRESS and p.peek(d).type == p.ARM]
     before = link.rig.counters.dropped_replay
@@ -213,7 +224,7 @@ def test_an_old_arm_on_an_idle_rig_is_refused(knob, hhc):
     assert not link.rig.core.armed and link.rig.counters.dropped_replay == before + 2 * len(arms)
 
 
-def test_a_keyless_flood_is_dropped_before_any_hmac_and_the_stream_completes(knob, hhc, monkeypatch):
+def test_a_keyless_flood_is_dropped_before_any_hmac_and_the_stream_completes(engine, knob, hhc, monkeypatch):
     verified = []
     real_verify = p.verify
     monkeypatch.setattr(p, "verify", lambda key, datagram: verified.append(1) or real_verify(key, datagram))
@@ -223,15 +234,16 @@ def test_a_keyless_flood_is_dropped_before_any_hmac_and_the_stream_completes(kno
         garbage = [bytes(rng.integers(0, 256, rng.integers(0, 80), dtype=np.uint8)) for _ in range(50)]
         link.send_to_rig(garbage + old[-5:], sender=("attacker", 2))
 
-    host, link = run_with_attacker(knob, hhc, flood)
+    host, link = run_with_attacker(engine, knob, hhc, flood)
     assert sorted(host.rows) == list(range(SINE.size))
     counters = link.rig.counters
     assert counters.dropped_malformed > 40_000 and counters.dropped_other > 4_000
-    assert len(verified) < 2 * (SINE.size // 10 + 50)  # about one HMAC per datagram of the real host
+    checked = len(verified) if engine == "python" else link.rig.core.tags_checked  # C counts its own
+    assert 0 < checked < 2 * (SINE.size // 10 + 50)  # about one HMAC per datagram of the real host
 
 
-def test_malformed_keyed_packets_do_not_advance_the_replay_window(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_malformed_keyed_packets_do_not_advance_the_replay_window(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     window = link.rig.core.session.window
     highest = window.highest
@@ -265,8 +277,8 @@ MESSAGES = st.one_of(
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(steps=st.lists(st.tuples(MESSAGES, st.integers(0, 2**63 - 1), st.integers(0, 60)), max_size=25))
-def test_keyed_fuzz_never_raises_and_keeps_duty_and_watchdog(knob, hhc, steps):
-    link = settled_link(knob, hhc)
+def test_keyed_fuzz_never_raises_and_keeps_duty_and_watchdog(engine, knob, hhc, steps):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     core = link.rig.core
     for (packet_type, payload), sequence, ticks in steps:
@@ -284,8 +296,8 @@ def test_keyed_fuzz_never_raises_and_keeps_duty_and_watchdog(knob, hhc, steps):
         assert p.peek(datagram) is not None  # everything the rig sent is well framed
 
 
-def test_bad_sample_indices_are_refused_not_crashing(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_bad_sample_indices_are_refused_not_crashing(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     core = link.rig.core
     for first in (2**64 - 1, 2**48 + 1):
@@ -302,8 +314,8 @@ def test_bad_sample_indices_are_refused_not_crashing(knob, hhc):
 
 
 @pytest.mark.parametrize("phase_ms", range(10))
-def test_the_watchdog_flags_the_last_sample_at_every_phase_of_the_telemetry_blocks(knob, hhc, phase_ms):
-    link = settled_link(knob, hhc)
+def test_the_watchdog_flags_the_last_sample_at_every_phase_of_the_telemetry_blocks(engine, knob, hhc, phase_ms):
+    link = settled_link(engine, knob, hhc)
     host = handshake(link)
     link.send_to_rig([host._packet(p.REFERENCE, p.reference_payload(k, 1000, [100.0] * 10)) for k in (0, 10, 20)]
                      + [host._packet(p.START, p.START_PAYLOAD.pack(30, 0))])
@@ -316,8 +328,8 @@ def test_the_watchdog_flags_the_last_sample_at_every_phase_of_the_telemetry_bloc
     assert link.rig.core.reason == p.REASON_WATCHDOG and flags[-1] & p.FLAG_WATCHDOG
 
 
-def test_a_reading_beyond_float32_is_sent_as_infinity(knob, hhc):
-    link = settled_link(knob, hhc)
+def test_a_reading_beyond_float32_is_sent_as_infinity(engine, knob, hhc):
+    link = settled_link(engine, knob, hhc)
     host = recorded_host(SINE[:50])
     link.host = host
     while not link.rig.core.running:
