@@ -261,3 +261,29 @@ def test_a_stream_into_the_c_rig_over_loopback_is_what_the_python_rig_does_with_
     recording = pd.read_csv(tmp_path / "c.csv")  # and the host recorded what the C rig sent
     assert len(recording) == result.samples_received == len(c_records)
     np.testing.assert_allclose(recording["T_ref_Nmm"], c_records[:, 2], rtol=1e-6)
+
+
+def test_rig_sim_says_in_one_line_why_the_c_engine_cannot_be_built(tmp_path, capsys, monkeypatch):
+    from bio2haptic.cli import main
+    from bio2haptic.rig import c_build
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+
+    def run():
+        c_build.library.cache_clear()  # so that the check runs again
+        assert main(["rig-sim", "--engine", "c", "--listen", f"127.0.0.1:{port}", "--key-file", str(key_file(tmp_path)),
+                     "--duration-s", "0.1"]) == 2
+        stderr = capsys.readouterr().err
+        assert stderr.count("\n") == 1 and stderr.startswith("bio2haptic rig-sim: error: the C rig engine cannot be")
+        return stderr
+
+    sources = c_build.RIG_C
+    monkeypatch.setattr(c_build, "RIG_C", tmp_path / "elsewhere")
+    assert "needs a source checkout" in run()
+    monkeypatch.setattr(c_build, "RIG_C", sources)
+    monkeypatch.setattr(c_build, "OPENSSL_PROBE", "#include <openssl/not_here.h>\nint main(void) { return 0; }\n")
+    assert "apt-get install -y libssl-dev" in run()
+    monkeypatch.setattr(c_build, "compiler", lambda: None)
+    assert "no C compiler" in run()

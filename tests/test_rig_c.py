@@ -6,6 +6,7 @@ state and counters after every call. The C library is the one ``rig-sim --engine
 (``bio2haptic.rig.c_build``); its own test program runs under AddressSanitizer and UBSan.
 """
 
+import ctypes
 import hashlib
 import hmac
 import math
@@ -261,6 +262,62 @@ def test_the_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib, hhc):
     assert host.phase == "done" and sorted(host.rows) == list(range(reference.size))
     duties = np.array([d for _, d in link.duties])
     assert np.ptp(duties) > 0.3  # the reference really drives the command
+
+
+# -- bad input: refused with a status or a counter, never a crash ----------------------------------
+
+def test_malformed_datagrams_of_every_length_from_0_to_2048_bytes_are_counted_and_change_nothing(lib):
+    rigs = twin(lib)
+    link = Link(rigs)
+    host = handshake(link)
+    rng = np.random.default_rng(19)
+    valid = host._packet(p.REFERENCE, p.reference_payload(0, 1000, [100.0] * 333))  # 1386 bytes
+    framed = valid[:22]  # a valid header: magic, version, type, flags, session, sequence, length
+    before, sent = rigs.c.state(), 0
+    for n in range(2049):
+        rigs.receive(rng.bytes(n), HOST, link.clock())  # garbage
+        rigs.receive((framed + rng.bytes(2048))[:n], HOST, link.clock())  # a valid header, another size
+        sent += 2
+        if n != len(valid):
+            rigs.receive((valid + rng.bytes(2048))[:n], HOST, link.clock())  # a valid datagram cut or padded
+            sent += 1
+    after = rigs.c.state()
+    dropped = [getattr(state.counters, name) for state in (before, after)
+               for name in ("dropped_auth", "dropped_replay", "dropped_malformed", "dropped_other")]
+    assert sum(dropped[4:]) - sum(dropped[:4]) == sent  # each one refused and counted
+    # all fail framing but the valid header followed by random bytes to the right size: that one fails its tag
+    assert after.counters.dropped_malformed - before.counters.dropped_malformed == sent - 1
+    assert after.counters.dropped_auth - before.counters.dropped_auth == 1
+    assert (after.armed, after.running, after.sample, after.references_held) == (1, 0, 0, 0)
+    assert after.window_highest == before.window_highest and after.counters.outgoing_dropped == 0
+    assert rigs.c.outbox == []  # no answer to any of them
+
+
+@pytest.mark.parametrize("length", [0, 1, 15, 4097, 10_000])
+def test_a_key_of_the_wrong_size_is_refused_at_init_with_its_status(lib, length):
+    with pytest.raises(p.ParameterError, match=r"-2 B2H_BAD_KEY \(the key must be 16 to 4096 bytes\)"):
+        CRigCore(bytes(range(256)) * 40 if length == 10_000 else b"k" * length, lib)
+
+
+def test_init_returns_its_status_code_for_a_bad_key_or_configuration(lib):
+    from bio2haptic.rig.c_engine import Config, load
+
+    c = load(lib)
+    storage = ctypes.create_string_buffer(c.b2h_rig_size())
+    config = Config()
+    c.b2h_rig_default_config(ctypes.byref(config))
+    assert c.b2h_rig_init(storage, b"k" * 15, 15, None, ctypes.byref(config)) == -2  # B2H_BAD_KEY
+    assert c.b2h_rig_init(storage, b"k" * 4097, 4097, None, ctypes.byref(config)) == -2
+    config.torque_min_Nmm = 400.0  # above the maximum
+    assert c.b2h_rig_init(storage, KEY, len(KEY), None, ctypes.byref(config)) == -1  # B2H_BAD_ARGUMENT
+    config.torque_min_Nmm, config.period_s = 20.0, math.nan
+    assert c.b2h_rig_init(storage, KEY, len(KEY), None, ctypes.byref(config)) == -1
+    for size in (16, 4096):
+        c.b2h_rig_default_config(ctypes.byref(config))
+        assert c.b2h_rig_init(storage, b"k" * size, size, None, ctypes.byref(config)) == 0  # B2H_OK
+        c.b2h_rig_release(storage)
+    with pytest.raises(p.ParameterError, match="-1 B2H_BAD_ARGUMENT"):
+        CRigCore(KEY, lib, torque_range_Nmm=(300.0, 20.0))
 
 
 # -- fuzz: keyed messages with arbitrary fields, both rigs must agree on everything ----------------

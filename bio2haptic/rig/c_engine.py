@@ -154,7 +154,7 @@ class CRigCore:
         if status != 0:
             self._rig = None
             raise ParameterError(f"the C rig refused its configuration: {status} {ERRORS.get(status, '')}".rstrip())
-        self._state, self._address, self._buffer = State(), Address(), ctypes.create_string_buffer(p.MAX_DATAGRAM)
+        self._address, self._buffer = Address(), ctypes.create_string_buffer(p.MAX_DATAGRAM)
         self._stand_ins: dict = {}  # address -> Address tuple, and back
         self._originals: dict = {}
         self._port = 0  # what open_channel gave the session being opened
@@ -194,8 +194,10 @@ class CRigCore:
 
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> State:
-        self.lib.b2h_rig_get_state(self._rig, ctypes.byref(self._state))
-        return self._state
+        """A snapshot of the C rig's state (b2h_rig_get_state)."""
+        state = State()
+        self.lib.b2h_rig_get_state(self._rig, ctypes.byref(state))
+        return state
 
     def _refresh(self) -> State:
         state = self.state()
