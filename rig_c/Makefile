@@ -3,6 +3,8 @@
 #   make            build/libb2h_rig.a and build/libb2h_rig.so (-O2)
 #   make check      the C test program under AddressSanitizer and UBSan, run
 #   make bench      build/rig_timing: ns per tick and per datagram
+#   make fuzz       the datagram fuzz target for FUZZ_SECONDS (default 20) under ASan and UBSan:
+#                   libFuzzer if clang is there, else its own random driver
 #   make O=DIR      build somewhere else; HHC_DIR=DIR to link an HHC exported beforehand
 #                   (`bio2haptic export-c --tables ... --out DIR`); CC=... for a cross compiler
 #
@@ -26,7 +28,7 @@ SOURCES = src/rig.c src/wire.c src/mac.c src/controllers.c
 HEADERS = include/b2h_rig.h src/wire.h src/mac.h $(HHC_DIR)/hhc.h
 HHC = $(HHC_DIR)/hhc.c $(HHC_DIR)/hhc_core.c
 
-.PHONY: all check bench clean
+.PHONY: all check bench fuzz clean
 all: $(O)/libb2h_rig.a $(O)/libb2h_rig.so
 
 # The HHC step, generated from the same definition as the Python controller.
@@ -62,6 +64,22 @@ check: $(O)/test_rig
 $(O)/rig_timing: bench/timing.c $(addprefix $(O)/release/,$(OBJECTS))
 	$(CC) $(WARN) -O2 $(CPPFLAGS) -Isrc $^ -o $@ $(LDLIBS)
 bench: $(O)/rig_timing
+
+# The fuzz target: libFuzzer with clang; otherwise the same target behind a random driver.
+FUZZ_SECONDS ?= 20
+CLANG ?= $(shell command -v clang 2>/dev/null)
+ifneq ($(CLANG),)
+$(O)/fuzz_datagram: fuzz/fuzz_datagram.c $(SOURCES) $(HHC) $(HEADERS)
+	$(CLANG) $(WARN) -Wno-unused-parameter -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
+		$(CPPFLAGS) -Isrc fuzz/fuzz_datagram.c $(SOURCES) $(HHC) -o $@ $(LDLIBS)
+fuzz: $(O)/fuzz_datagram
+	$(O)/fuzz_datagram -max_total_time=$(FUZZ_SECONDS) -max_len=8192 -artifact_prefix=$(O)/
+else
+$(O)/fuzz_datagram: fuzz/fuzz_datagram.c $(addprefix $(O)/debug/,$(OBJECTS))
+	$(CC) $(WARN) $(DEBUG) -DB2H_FUZZ_DRIVER $(CPPFLAGS) -Isrc $^ -o $@ $(LDLIBS)
+fuzz: $(O)/fuzz_datagram
+	$(O)/fuzz_datagram $(FUZZ_SECONDS)
+endif
 
 clean:
 	rm -rf $(O)

@@ -10,6 +10,8 @@ import ctypes
 import hashlib
 import hmac
 import math
+import re
+import shutil
 import struct
 
 import numpy as np
@@ -18,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bio2haptic import pipeline
+from bio2haptic.control.baselines import PIDGains
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S, RigCore
@@ -141,6 +144,23 @@ def test_the_c_test_program_passes_under_address_and_undefined_behaviour_sanitiz
     assert "all passed" in checked.stdout
 
 
+FUZZ_SECONDS = 15
+
+
+def test_the_datagram_fuzz_target_runs_with_no_crash_and_no_sanitizer_report(build):
+    """rig_c/fuzz: libFuzzer if clang is here, else the same target behind its own random driver."""
+    fuzzed = make(build, "fuzz", f"FUZZ_SECONDS={FUZZ_SECONDS}")
+    output = fuzzed.stdout + fuzzed.stderr
+    assert fuzzed.returncode == 0, output[-3000:]
+    assert "Sanitizer" not in output and "runtime error" not in output
+    if shutil.which("clang") is None:
+        summary = re.search(r"fuzz: (\d+) inputs .*\((\d+) ticks in a running session\), no crash", output)
+        assert summary is not None, output[-3000:]
+        assert int(summary[1]) > 1000 and int(summary[2]) > 100  # it ran, and it reached running sessions
+    else:
+        assert "Done" in output  # libFuzzer's end of a run within -max_total_time
+
+
 def test_a_stream_is_byte_identical_from_challenge_to_the_last_status(lib):
     link = Link(twin(lib))
     host = host_session()
@@ -252,9 +272,16 @@ def test_at_most_four_hellos_are_answered_per_period_by_both(lib):
     assert len(rigs.receive(hellos[5], HOST, 0.501)) == 1  # a new period, a new allowance
 
 
-def test_the_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib, hhc):
-    rigs = Twin(RigCore(KEY, CompiledController(hhc), secret=SECRET), CRig(lib, KEY, SECRET, controller="built-in"),
-                exact=False, atol=1e-9)
+@pytest.mark.parametrize("name", ["hhc", "ffpi"])
+def test_the_controller_generated_into_the_c_rig_gives_the_python_controllers_duty(hhc, name):
+    require("c", hhc)
+    if name == "hhc":
+        controller = hhc
+    else:  # gains of the size the tuning gives, fixed here: tuning takes seconds
+        _, parameters, tables = pipeline.knob()
+        controller = make_controller(name, parameters, tables, PIDGains(2e-3, 0.02))
+    c_rig = CRig(c_build.library(controller), KEY, SECRET, controller="built-in")
+    rigs = Twin(RigCore(KEY, CompiledController(controller), secret=SECRET), c_rig, exact=False, atol=1e-9)
     link = Link(rigs)
     reference = np.concatenate([SINE, np.full(300, 240.0), SINE[::-1]])
     host = host_session(reference)
