@@ -1,6 +1,6 @@
-"""Timing of the simulated rig's 1 kHz loop, its watchdog and its flood resistance; the exported C step.
+"""Timing of the simulated rig's 1 kHz loop, its watchdog and its flood resistance; the C rig per call.
 
-    python benchmarks/rig_timing.py [--seconds 20] [--kills 100] [--flood-s 10] [--hogs 0]
+    python benchmarks/rig_timing.py [--engine c python] [--seconds 20] [--kills 100] [--flood-s 10] [--hogs 0]
 
 1. Loop jitter: rig-sim's loop against the wall clock while a host process streams a
    sinusoid into it over loopback (period p50/p99/max, deadline misses over 1.5 ms).
@@ -10,8 +10,14 @@
 3. Flood: one local process sends garbage to the rig's public port at its top rate for
    ``--flood-s`` while a host process streams; completion, watchdog trips and the loop's
    period p99 with the flood, beside the run without it.
-4. The exported C HHC step's time per call.
+4. The C rig library (rig_c/, ``make bench``) on its own: time per ``b2h_rig_tick`` (with
+   the HHC) and per ``b2h_rig_on_datagram`` (a keyed REFERENCE block, a stranger's
+   datagram, garbage), each call timed with CLOCK_MONOTONIC; and the exported HHC step alone.
+5. Each engine's receive and tick as rig-sim calls them (the C one through ctypes), on a
+   virtual clock: what the engine costs the simulated rig, beside what it costs on a target.
 
+1-3 run for each ``--engine``: the rig's protocol logic in Python (``RigCore``) or in the C
+library through ctypes (``rig-sim --engine c``); the plant and the sockets are Python in both.
 ``--hogs N`` runs N busy processes (one per core for a loaded machine) during 1-3. The rig's
 loop asks for real-time scheduling (SCHED_FIFO, granted to root), as a cRIO's timed loop
 runs; ``--no-realtime`` measures it at normal priority.
@@ -36,7 +42,10 @@ import numpy as np
 from bio2haptic import pipeline
 from bio2haptic.control.export_c import export_c
 from bio2haptic.loop import make_controller
-from bio2haptic.rig.simulator import UdpRig, timing_summary
+from bio2haptic.rig import c_build
+from bio2haptic.rig.host import HostSession
+from bio2haptic.rig.memory import VirtualLink
+from bio2haptic.rig.simulator import ENGINES, SimulatedRig, UdpRig, timing_summary
 
 KEY = b"benchmark-key-0123456789"
 TIMING_MAIN = r"""
@@ -164,38 +173,52 @@ def flood(rig: UdpRig, seconds: float) -> None:
           f"misses {rig.counters.deadline_misses - misses} of {summary['ticks']}   goal: >= 99 % recorded, no trip")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0)
-    parser.add_argument("--kills", type=int, default=100)
-    parser.add_argument("--flood-s", type=float, default=10.0)
-    parser.add_argument("--hogs", type=int, default=0)
-    parser.add_argument("--no-realtime", dest="realtime", action="store_false",
-                        help="leave the rig's loop at normal priority (default: SCHED_FIFO when permitted)")
-    options = parser.parse_args()
-    plant, parameters, tables = pipeline.knob()
-    rig = UdpRig(KEY, make_controller("hhc", parameters, tables), plant, log_duty=True)
-    done = threading.Event()
-    worker = threading.Thread(target=lambda: rig.run(should_stop=done.is_set, realtime=options.realtime), daemon=True)
-    worker.start()
-    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(options.hogs)]
-    time.sleep(0.2)
-    print(f"rig-sim in this process, hosts in their own; {options.hogs} busy processes on {os.cpu_count()} cores; "
-          f"load average {os.getloadavg()[0]:.1f}; rig loop at real-time priority: {'yes' if rig.realtime else 'no'}")
-    try:
-        jitter(rig, options.seconds)
-        watchdog(rig, options.kills, np.random.default_rng(0))
-        flood(rig, options.flood_s)
-    finally:
-        for hog in hogs:
-            hog.kill()
-        done.set()
-        worker.join()
-        rig.close()
+def c_rig_per_call() -> None:
+    """rig_c's own timing program (rig_c/bench/timing.c), built with its Makefile at -O2."""
+    reason = c_build.unavailable()
+    if reason is not None:
+        print(f"4. C rig library: not built ({reason})")
+        return
+    with tempfile.TemporaryDirectory() as build:
+        made = subprocess.run(["make", "-C", str(c_build.RIG_C), f"O={build}", f"PYTHON={sys.executable}", "bench"],
+                              capture_output=True, text=True)
+        if made.returncode != 0:
+            sys.exit(f"building rig_c failed:\n{made.stdout}{made.stderr}")
+        timing = subprocess.run([str(Path(build) / "rig_timing")], capture_output=True, text=True, check=True)
+    print("4. C rig library per call (-O2, a running session with the HHC; goal: tick <= 5 us):")
+    for line in timing.stdout.splitlines():
+        print(f"   {line}")
 
+
+def engine_per_call(plant, controller, seconds: float = 3.0) -> None:
+    """Time per receive and per tick of each engine as rig-sim calls it (C: through ctypes), on a virtual clock."""
+    print(f"5. per call as rig-sim makes it, a {seconds:g} s stream on a virtual clock (median / p99):")
+    reference = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, seconds, 1e-3))
+    for engine in ENGINES:
+        if engine == "c" and c_build.unavailable() is not None:
+            continue
+        rig = SimulatedRig(KEY, controller, plant, engine=engine)
+        core, spent = rig.core, {"receive": [], "tick": []}
+
+        def timed(name, call):
+            def run(*arguments):
+                start = time.perf_counter()
+                result = call(*arguments)
+                spent[name].append(time.perf_counter() - start)
+                return result
+            return run
+
+        core.receive, core.tick = timed("receive", core.receive), timed("tick", core.tick)
+        VirtualLink(rig).stream(HostSession(KEY, reference))
+        cost = {name: 1e6 * np.percentile(values, [50, 99]) for name, values in spent.items()}
+        print(f"   {engine:6} receive {cost['receive'][0]:6.1f} / {cost['receive'][1]:6.1f} us, "
+              f"tick {cost['tick'][0]:6.1f} / {cost['tick'][1]:6.1f} us ({len(spent['tick'])} ticks)")
+
+
+def c_step(parameters, tables) -> None:
     compiler = shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
-        print("C step: no C compiler on this machine")
+        print("   HHC step alone: no C compiler on this machine")
         return
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
@@ -205,7 +228,52 @@ def main() -> None:
                         str(folder / "hhc_core.c"), "-lm", "-o", str(folder / "timing")], check=True)
         nanoseconds = float(subprocess.run([str(folder / "timing")], capture_output=True, text=True,
                                            check=True).stdout.split()[0])
-    print(f"C step (exported HHC, -O2): {nanoseconds:.1f} ns per call ({nanoseconds / 1e4:.4f} % of the 1 ms period)")
+    print(f"   HHC step alone (exported, -O2): {nanoseconds:.1f} ns per call "
+          f"({nanoseconds / 1e4:.4f} % of the 1 ms period)")
+
+
+def loop_benchmarks(engine: str, options, plant, controller) -> None:
+    rig = UdpRig(KEY, controller, plant, log_duty=True, engine=engine)
+    done = threading.Event()
+    worker = threading.Thread(target=lambda: rig.run(should_stop=done.is_set, realtime=options.realtime), daemon=True)
+    worker.start()
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(options.hogs)]
+    time.sleep(0.2)
+    print(f"== rig-sim --engine {engine} in this process, hosts in their own; {options.hogs} busy processes on "
+          f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}; rig loop at real-time priority: "
+          f"{'yes' if rig.realtime else 'no'}")
+    try:
+        jitter(rig, options.seconds)
+        if options.kills:
+            watchdog(rig, options.kills, np.random.default_rng(0))
+        if options.flood_s:
+            flood(rig, options.flood_s)
+    finally:
+        for hog in hogs:
+            hog.kill()
+        done.set()
+        worker.join()
+        rig.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--engine", nargs="+", choices=ENGINES, default=list(ENGINES),
+                        help="the rig engines to time in 1-3 (default both)")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--kills", type=int, default=100, help="0 skips the watchdog benchmark")
+    parser.add_argument("--flood-s", type=float, default=10.0, help="0 skips the flood benchmark")
+    parser.add_argument("--hogs", type=int, default=0)
+    parser.add_argument("--no-realtime", dest="realtime", action="store_false",
+                        help="leave the rig's loop at normal priority (default: SCHED_FIFO when permitted)")
+    options = parser.parse_args()
+    plant, parameters, tables = pipeline.knob()
+    controller = make_controller("hhc", parameters, tables)
+    for engine in options.engine:
+        loop_benchmarks(engine, options, plant, controller)
+    c_rig_per_call()
+    c_step(parameters, tables)
+    engine_per_call(plant, controller)
 
 
 if __name__ == "__main__":

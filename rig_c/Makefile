@@ -1,4 +1,4 @@
-# The rig side of protocol v2 as a C99 library (docs/rig-c.md).
+# The rig side of protocol v2 as a C99 library (docs/rig-target.md).
 #
 #   make            build/libb2h_rig.a and build/libb2h_rig.so (-O2)
 #   make check      the C test program under AddressSanitizer and UBSan, run

@@ -4,7 +4,7 @@
  * 1 kHz timed loop hands every datagram it reads to b2h_rig_on_datagram, calls b2h_rig_tick
  * once per period and sends what b2h_rig_next_outgoing returns. The library does no I/O,
  * never blocks and never allocates after b2h_rig_init; every call does bounded work.
- * See docs/rig-c.md for the build, the timing and the LabVIEW wiring. */
+ * See docs/rig-target.md for the build, the timing and the LabVIEW wiring. */
 #ifndef B2H_RIG_H
 #define B2H_RIG_H
 

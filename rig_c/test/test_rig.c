@@ -27,7 +27,7 @@ static const uint8_t SECRET[32] = {1, 2, 3};
 static const b2h_address HOST = {0x0A000002u, 50000};
 static b2h_rig rig; /* about 90 kB: static, as a real-time program would keep it */
 
-/* libcrypto's allocations, counted to report what one HMAC costs (docs/rig-c.md). */
+/* libcrypto's allocations, counted to report what one HMAC costs (docs/rig-target.md). */
 static unsigned long allocations;
 static void *counting_malloc(size_t n, const char *file, int line) {
     (void)file, (void)line;
