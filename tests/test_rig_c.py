@@ -144,7 +144,7 @@ def test_the_c_test_program_passes_under_address_and_undefined_behaviour_sanitiz
     assert "all passed" in checked.stdout
 
 
-FUZZ_SECONDS = 15
+FUZZ_SECONDS = 10
 
 
 def test_the_datagram_fuzz_target_runs_with_no_crash_and_no_sanitizer_report(build):

@@ -158,6 +158,7 @@ class CRigCore:
         self._stand_ins: dict = {}  # address -> Address tuple, and back
         self._originals: dict = {}
         self._port = 0  # what open_channel gave the session being opened
+        self._callback_error: BaseException | None = None
         self.counters = RigCounters()
         self.outbox: list[tuple[bytes, object]] = []
         self.session: SessionView | None = None
@@ -186,7 +187,10 @@ class CRigCore:
         return self._originals.get(pair) or (socket.inet_ntoa(address.ipv4.to_bytes(4, "big")), address.port)
 
     def _on_open(self, _context, peer) -> int:
-        self._port = self._open(self._from_c(peer.contents))
+        try:
+            self._port = self._open(self._from_c(peer.contents))
+        except BaseException as error:  # ctypes would print it and go on: raised after the call instead
+            self._callback_error = error
         return self._port
 
     def _on_close(self, _context) -> None:
@@ -232,6 +236,9 @@ class CRigCore:
         self.lib.b2h_rig_on_datagram(self._rig, datagram, len(datagram), ctypes.byref(self._address), now_s)
         self._drain()
         state = self._refresh()
+        if self._callback_error is not None:  # as RigCore, where open_channel's error reaches the caller
+            error, self._callback_error = self._callback_error, None
+            raise error
         if state.armed and not was_open:  # a session opens only on an ARM, so in this call
             self.session = SessionView(self, sender, now_s, self._port)
 

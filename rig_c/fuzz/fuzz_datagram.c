@@ -153,8 +153,11 @@ int main(int argc, char **argv) {
             size_t n = next_random() % 4 ? next_random() % 64 : next_random() % 2100;
             if (next_random() % 4) op &= 3; /* mostly the host's own address and session */
             if ((op % 4 == 1 || op % 4 == 2) && next_random() % 4) { /* often a payload of the right size */
-                n = 9 + (type == B2H_START ? B2H_START_BYTES : type == B2H_REFERENCE ? B2H_REFERENCE_HEAD + 4 * (next_random() % 12)
-                         : type == B2H_HELLO ? B2H_HELLO_BYTES : type == B2H_ARM ? B2H_ARM_BYTES : 0);
+                n = 9 + (type == B2H_START       ? B2H_START_BYTES
+                         : type == B2H_REFERENCE ? B2H_REFERENCE_HEAD + 4 * (next_random() % 12)
+                         : type == B2H_HELLO     ? B2H_HELLO_BYTES
+                         : type == B2H_ARM       ? B2H_ARM_BYTES
+                                                 : 0);
             }
             for (j = 0; j < n; ++j) bytes[j] = (uint8_t)next_random();
             if ((op % 4 == 1 || op % 4 == 2) && n >= 9) {
