@@ -287,3 +287,20 @@ def test_rig_sim_says_in_one_line_why_the_c_engine_cannot_be_built(tmp_path, cap
     assert "apt-get install -y libssl-dev" in run()
     monkeypatch.setattr(c_build, "compiler", lambda: None)
     assert "no C compiler" in run()
+
+
+def test_a_signal_during_a_flush_does_not_record_rows_twice(tmp_path, monkeypatch):
+    from bio2haptic.rig.client import Recorder
+
+    recorder = Recorder(tmp_path / "run.csv", 1e-3)
+    recorder.write(0, [(100.0, 0.3, 100.0, float("nan"), 0)] * 10)
+
+    def terminated(descriptor):  # SIGTERM's handler raises wherever it lands: here, in the fsync
+        raise SystemExit(143)
+
+    monkeypatch.setattr(os, "fsync", terminated)
+    with pytest.raises(SystemExit):
+        recorder.flush()
+    monkeypatch.undo()
+    recorder.close()  # the stream's finally: flushes again
+    assert pd.read_csv(tmp_path / "run.csv")["sample"].tolist() == list(range(10))

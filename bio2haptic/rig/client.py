@@ -67,6 +67,8 @@ class Recorder:
             self.flush()
 
     def flush(self) -> None:
+        # The rows are forgotten as soon as they are written, before the fsync: SIGTERM raises
+        # wherever it lands, and close() flushes again, which must not write them twice.
         if self.rows and self.tdms:
             from nptdms import ChannelObject, TdmsWriter
 
@@ -74,12 +76,13 @@ class Recorder:
             with TdmsWriter(self.path, mode="a") as writer:
                 writer.write_segment([ChannelObject("telemetry", name, np.asarray(values))
                                       for name, values in zip(COLUMNS, columns)])
+                self.rows = []
         elif self.rows:
             self.file.write("".join(f"{t:.6f},{sample},{reference:.7g},{measured:.7g},{alpha:.7g},{coil:.5g},{flags}\n"
                                     for t, sample, reference, measured, alpha, coil, flags in self.rows))
+            self.rows = []
             self.file.flush()
             os.fsync(self.file.fileno())
-        self.rows = []
         self.last_flush = time.perf_counter()
 
     def close(self) -> None:
