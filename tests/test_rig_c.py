@@ -1,14 +1,17 @@
 """The C rig (rig_c/) against the Python RigCore, side by side on a virtual clock.
 
 Both get the same key and the same rig secret, so their challenges, session keys and every
-datagram they send must be the same bytes; ``rig_c_binding.Twin`` checks duty, datagrams,
-state and counters after every call. The C library is built here with the system compiler
-(``make -C rig_c``); its own test program runs under AddressSanitizer and UBSan.
+datagram they send must be the same bytes; ``rig_engines.Twin`` checks duty, datagrams,
+state and counters after every call. The C library is the one ``rig-sim --engine c`` loads
+(``bio2haptic.rig.c_build``); its own test program runs under AddressSanitizer and UBSan.
 """
 
+import ctypes
 import hashlib
 import hmac
 import math
+import re
+import shutil
 import struct
 
 import numpy as np
@@ -17,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bio2haptic.knob import load_knob
+from bio2haptic.control.baselines import PIDGains
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S, RigCore
@@ -24,7 +28,10 @@ from bio2haptic.rig.host import HostSession
 from bio2haptic.rig.memory import MemoryNetwork, VirtualClock
 from bio2haptic.rig.simulator import CompiledController
 
-from rig_c_binding import CRig, Proportional, Twin, load, make, unavailable
+from bio2haptic.rig import c_build
+from bio2haptic.rig.c_engine import CRigCore
+
+from rig_engines import Proportional, Twin, make, require
 
 KEY = b"test-key-0123456789abcdef"
 SECRET = bytes(range(32))
@@ -34,19 +41,28 @@ SINE = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.0, 1e-3))  # sta
 
 
 @pytest.fixture(scope="module")
-def build(tmp_path_factory):
+def hhc():
+    plant_model, parameters, tables = load_knob()
+    return make_controller("hhc", parameters, tables)
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory, hhc):
+    require("c", hhc)
     directory = tmp_path_factory.mktemp("rig_c")
-    reason = unavailable(directory)
-    if reason is not None:
-        pytest.skip(f"C rig library not built: {reason}")
     built = make(directory, "all")
     assert built.returncode == 0, built.stdout + built.stderr
     return directory
 
 
 @pytest.fixture(scope="module")
-def lib(build):
-    return load(build / "libb2h_rig.so")
+def lib(hhc):
+    require("c", hhc)
+    return c_build.library(hhc)
+
+
+def CRig(lib, key, secret, controller="proportional"):
+    return CRigCore(key, lib, secret=secret, controller=controller)
 
 
 def twin(lib, secret=SECRET):
@@ -126,6 +142,23 @@ def test_the_c_test_program_passes_under_address_and_undefined_behaviour_sanitiz
     checked = make(build, "check")
     assert checked.returncode == 0, checked.stdout + checked.stderr
     assert "all passed" in checked.stdout
+
+
+FUZZ_SECONDS = 10
+
+
+def test_the_datagram_fuzz_target_runs_with_no_crash_and_no_sanitizer_report(build):
+    """rig_c/fuzz: libFuzzer if clang is here, else the same target behind its own random driver."""
+    fuzzed = make(build, "fuzz", f"FUZZ_SECONDS={FUZZ_SECONDS}")
+    output = fuzzed.stdout + fuzzed.stderr
+    assert fuzzed.returncode == 0, output[-3000:]
+    assert "Sanitizer" not in output and "runtime error" not in output
+    if shutil.which("clang") is None:
+        summary = re.search(r"fuzz: (\d+) inputs .*\((\d+) ticks in a running session\), no crash", output)
+        assert summary is not None, output[-3000:]
+        assert int(summary[1]) > 1000 and int(summary[2]) > 100  # it ran, and it reached running sessions
+    else:
+        assert "Done" in output  # libFuzzer's end of a run within -max_total_time
 
 
 def test_a_stream_is_byte_identical_from_challenge_to_the_last_status(lib):
@@ -239,11 +272,16 @@ def test_at_most_four_hellos_are_answered_per_period_by_both(lib):
     assert len(rigs.receive(hellos[5], HOST, 0.501)) == 1  # a new period, a new allowance
 
 
-def test_the_exported_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib):
-    plant_model, parameters, tables = load_knob()
-    hhc = make_controller("hhc", parameters, tables)
-    rigs = Twin(RigCore(KEY, CompiledController(hhc), secret=SECRET), CRig(lib, KEY, SECRET, controller="hhc"),
-                exact=False, atol=1e-9)
+@pytest.mark.parametrize("name", ["hhc", "ffpi"])
+def test_the_controller_generated_into_the_c_rig_gives_the_python_controllers_duty(hhc, name):
+    require("c", hhc)
+    if name == "hhc":
+        controller = hhc
+    else:  # gains of the size the tuning gives, fixed here: tuning takes seconds
+        _, parameters, tables = load_knob()
+        controller = make_controller(name, parameters, tables, PIDGains(2e-3, 0.02))
+    c_rig = CRig(c_build.library(controller), KEY, SECRET, controller="built-in")
+    rigs = Twin(RigCore(KEY, CompiledController(controller), secret=SECRET), c_rig, exact=False, atol=1e-9)
     link = Link(rigs)
     reference = np.concatenate([SINE, np.full(300, 240.0), SINE[::-1]])
     host = host_session(reference)
@@ -251,6 +289,62 @@ def test_the_exported_hhc_in_the_c_rig_gives_the_python_controllers_duty(lib):
     assert host.phase == "done" and sorted(host.rows) == list(range(reference.size))
     duties = np.array([d for _, d in link.duties])
     assert np.ptp(duties) > 0.3  # the reference really drives the command
+
+
+# -- bad input: refused with a status or a counter, never a crash ----------------------------------
+
+def test_malformed_datagrams_of_every_length_from_0_to_2048_bytes_are_counted_and_change_nothing(lib):
+    rigs = twin(lib)
+    link = Link(rigs)
+    host = handshake(link)
+    rng = np.random.default_rng(19)
+    valid = host._packet(p.REFERENCE, p.reference_payload(0, 1000, [100.0] * 333))  # 1386 bytes
+    framed = valid[:22]  # a valid header: magic, version, type, flags, session, sequence, length
+    before, sent = rigs.c.state(), 0
+    for n in range(2049):
+        rigs.receive(rng.bytes(n), HOST, link.clock())  # garbage
+        rigs.receive((framed + rng.bytes(2048))[:n], HOST, link.clock())  # a valid header, another size
+        sent += 2
+        if n != len(valid):
+            rigs.receive((valid + rng.bytes(2048))[:n], HOST, link.clock())  # a valid datagram cut or padded
+            sent += 1
+    after = rigs.c.state()
+    dropped = [getattr(state.counters, name) for state in (before, after)
+               for name in ("dropped_auth", "dropped_replay", "dropped_malformed", "dropped_other")]
+    assert sum(dropped[4:]) - sum(dropped[:4]) == sent  # each one refused and counted
+    # all fail framing but the valid header followed by random bytes to the right size: that one fails its tag
+    assert after.counters.dropped_malformed - before.counters.dropped_malformed == sent - 1
+    assert after.counters.dropped_auth - before.counters.dropped_auth == 1
+    assert (after.armed, after.running, after.sample, after.references_held) == (1, 0, 0, 0)
+    assert after.window_highest == before.window_highest and after.counters.outgoing_dropped == 0
+    assert rigs.c.outbox == []  # no answer to any of them
+
+
+@pytest.mark.parametrize("length", [0, 1, 15, 4097, 10_000])
+def test_a_key_of_the_wrong_size_is_refused_at_init_with_its_status(lib, length):
+    with pytest.raises(p.ParameterError, match=r"-2 B2H_BAD_KEY \(the key must be 16 to 4096 bytes\)"):
+        CRigCore(bytes(range(256)) * 40 if length == 10_000 else b"k" * length, lib)
+
+
+def test_init_returns_its_status_code_for_a_bad_key_or_configuration(lib):
+    from bio2haptic.rig.c_engine import Config, load
+
+    c = load(lib)
+    storage = ctypes.create_string_buffer(c.b2h_rig_size())
+    config = Config()
+    c.b2h_rig_default_config(ctypes.byref(config))
+    assert c.b2h_rig_init(storage, b"k" * 15, 15, None, ctypes.byref(config)) == -2  # B2H_BAD_KEY
+    assert c.b2h_rig_init(storage, b"k" * 4097, 4097, None, ctypes.byref(config)) == -2
+    config.torque_min_Nmm = 400.0  # above the maximum
+    assert c.b2h_rig_init(storage, KEY, len(KEY), None, ctypes.byref(config)) == -1  # B2H_BAD_ARGUMENT
+    config.torque_min_Nmm, config.period_s = 20.0, math.nan
+    assert c.b2h_rig_init(storage, KEY, len(KEY), None, ctypes.byref(config)) == -1
+    for size in (16, 4096):
+        c.b2h_rig_default_config(ctypes.byref(config))
+        assert c.b2h_rig_init(storage, b"k" * size, size, None, ctypes.byref(config)) == 0  # B2H_OK
+        c.b2h_rig_release(storage)
+    with pytest.raises(p.ParameterError, match="-1 B2H_BAD_ARGUMENT"):
+        CRigCore(KEY, lib, torque_range_Nmm=(300.0, 20.0))
 
 
 # -- fuzz: keyed messages with arbitrary fields, both rigs must agree on everything ----------------

@@ -4,7 +4,7 @@
  * 1 kHz timed loop hands every datagram it reads to b2h_rig_on_datagram, calls b2h_rig_tick
  * once per period and sends what b2h_rig_next_outgoing returns. The library does no I/O,
  * never blocks and never allocates after b2h_rig_init; every call does bounded work.
- * See docs/rig-c.md for the build, the timing and the LabVIEW wiring. */
+ * See docs/rig-target.md for the build, the timing and the LabVIEW wiring. */
 #ifndef B2H_RIG_H
 #define B2H_RIG_H
 
@@ -72,6 +72,7 @@ typedef struct {
     uint64_t dropped_auth, dropped_replay, dropped_malformed, dropped_other; /* as in STATUS, unwrapped */
     uint64_t ticks;
     uint64_t outgoing_dropped; /* queue full, or b2h_rig_next_outgoing's buffer too small */
+    uint64_t tags_checked;     /* HMACs computed to check an incoming tag: shows what a flood costs */
 } b2h_rig_counters;
 
 /* A snapshot for the application's display and for tests. */
