@@ -65,7 +65,8 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0, help="seed of the knob model's sensor noise (default 0)")
     render.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
-    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>)")
+    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>, for a family "
+                        "render_<case>_<case>...)")
     render.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     play = commands.add_parser(
@@ -233,7 +234,7 @@ def _render(args: argparse.Namespace) -> None:
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
-    out = args.out or Path("render_family")
+    out = args.out or _family_folder([case.name for case in cases])
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
     family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed)
     family = pipeline.write_family(family, out, force=args.force)
@@ -242,6 +243,12 @@ def _render(args: argparse.Namespace) -> None:
         print()
     print(f"family          {family.check.status}: {family.check.message}")
     print(f"wrote           {', '.join(str(path) for path in family.files)}")
+
+
+def _family_folder(names: list[str]) -> Path:
+    """A family's default folder, named after its cases, so two families never share one."""
+    joined = "_".join(names)
+    return Path(f"render_{joined}" if len(joined) <= 60 else f"render_{names[0]}_and_{len(names) - 1}_more")
 
 
 def _check_actuator(name_or_path: str) -> None:

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import site
 import subprocess
 import sys
@@ -140,3 +141,48 @@ def test_an_installed_render_writes_its_outputs_and_a_traceable_report(installed
     assert record["inputs"]["case"]["sha256"] == hashlib.sha256(case_bytes).hexdigest()
     assert record["parameters"]["infusion"]["permeability_m2"] == pytest.approx(1e-17, rel=1e-12)
     assert f"verdict         {report['verdict']}" in completed.stdout
+
+
+def _readme_commands() -> list[str]:
+    """The lines of the README's "Using it" block, without their comments."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Using it", 1)[1].split("```", 2)[1]
+    return [line.split("  #", 1)[0].strip() for line in block.splitlines() if line.strip()]
+
+
+def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
+    """The "Using it" block, line by line, with the installed command, in an empty folder.
+
+    ``rig-sim`` runs in the background (as in another terminal) until the lines after it are
+    done; ``COMMAND --help`` is tried with every command.
+    """
+    from bio2haptic.cli import COMMANDS
+
+    folder = installed["cwd"] / "readme"
+    folder.mkdir()
+    environment = {key: value for key, value in os.environ.items() if key not in ("PYTHONPATH", "PYTHONHOME")}
+    environment.update(MPLBACKEND="Agg", PATH=f"{installed['bin']}{os.pathsep}{environment.get('PATH', '')}")
+    commands = _readme_commands()
+    assert len(commands) >= 25 and all(line.split()[0] in ("bio2haptic", "head") for line in commands)
+    expanded = []
+    for line in commands:
+        expanded += [line.replace("COMMAND", name) for name in COMMANDS] if "COMMAND" in line else [line]
+    rig, failures = None, []
+    try:
+        for line in expanded:
+            if line.startswith("bio2haptic rig-sim") and "--help" not in line:
+                rig = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=folder, env=environment, text=True,
+                                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                assert "listening" in rig.stdout.readline(), "rig-sim did not start"
+                continue
+            done = subprocess.run(["bash", "-c", line], cwd=folder, env=environment, capture_output=True, text=True,
+                                  timeout=600)
+            if done.returncode != 0:
+                failures.append(f"{line}\n  exit {done.returncode}: {(done.stderr or done.stdout).strip()[-600:]}")
+    finally:
+        if rig is not None:
+            rig.send_signal(signal.SIGINT)
+            rig.wait(timeout=30)
+            rig.stdout.close()
+    assert not failures, "\n".join(failures)
+    assert rig is not None and rig.returncode in (0, 130)
