@@ -21,6 +21,7 @@ from .safety import clean_input, pi_integral, saturate
 from .tables import HHCTables
 
 STATE = ("reference_f_Nmm", "measured_f_Nmm", "error_prev_Nmm", "alpha_prev", "integral_Nmm", "derivative_Nmm")
+ALPHA_PREV = STATE.index("alpha_prev")
 OUTPUTS = ("alpha", "alpha_ff", "alpha_fb", "error_Nmm", "flag_invalid_input", "flag_saturated")
 
 
@@ -72,7 +73,7 @@ def pid_step(state, inputs, p: HHCParameters, gains: PIDGains, tables: HHCTables
     alpha = saturate(alpha_prev + saturate(unsaturated - alpha_prev, -step, step, ops), p.alpha_min, p.alpha_max, ops)
     new_state = [ops.where(valid, value, old) for value, old in zip(
         [reference_new, measured_new, error, alpha, integral_new, derivative_new], state)]
-    outputs = [new_state[3], alpha_ff, alpha_fb, error, ops.where(valid, 0.0, 1.0),
+    outputs = [new_state[ALPHA_PREV], alpha_ff, alpha_fb, error, ops.where(valid, 0.0, 1.0),
                ops.where(alpha == unsaturated, 0.0, 1.0)]
     return new_state, outputs
 

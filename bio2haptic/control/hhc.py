@@ -21,6 +21,7 @@ from .tables import HHCTables
 CONTROLLER_SETS = ParameterLibrary(Path(__file__).with_name("parameters"), "controller parameter set")
 
 STATE = ("reference_f_Nmm", "measured_f_Nmm", "branch", "span", "error_prev_Nmm", "alpha_prev", "integral_Nmm")
+ALPHA_PREV, BRANCH, SPAN = (STATE.index(name) for name in ("alpha_prev", "branch", "span"))  # named places in the state
 OUTPUTS = ("alpha", "alpha_ff", "alpha_hys", "alpha_fb", "alpha_smc", "branch", "rate_Nmm_s", "span",
            "error_Nmm", "flag_invalid_input", "flag_clipped_reference", "flag_saturated")
 
@@ -147,7 +148,7 @@ def hhc_step(state, inputs, p: HHCParameters, tables: HHCTables, ops):
     # Invalid input: hold everything, including the last command.
     new_state = [ops.where(valid, value, old) for value, old in zip(
         [reference_new, measured_new, branch_new, span_new, error, alpha, integral_new], state)]
-    alpha_out = new_state[5]
-    outputs = [alpha_out, alpha_ff, alpha_hys, alpha_fb, alpha_smc, new_state[2], rate, new_state[3], error,
+    alpha_out = new_state[ALPHA_PREV]
+    outputs = [alpha_out, alpha_ff, alpha_hys, alpha_fb, alpha_smc, new_state[BRANCH], rate, new_state[SPAN], error,
                ops.where(valid, 0.0, 1.0), ops.where(clipped, 1.0, 0.0), ops.where(saturated, 1.0, 0.0)]
     return new_state, outputs

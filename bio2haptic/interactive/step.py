@@ -113,7 +113,7 @@ def brake_render(signal, speed, moving, measured, release, controller_state, sca
     # A release takes the HHC's previous duty as the minimum, so the command falls at once
     # instead of at 20 /s; it rises again at the slew rate.
     controller_state = list(controller_state)
-    controller_state[5] = ops.where(release, controller.alpha_min, controller_state[5])
+    controller_state[hhc.ALPHA_PREV] = ops.where(release, controller.alpha_min, controller_state[hhc.ALPHA_PREV])
     controller_new, controller_out = hhc.hhc_step(controller_state, (command, controller_measured), controller,
                                                   tables, ops)
     return controller_new, reference, command, unrenderable, controller_out[0]
