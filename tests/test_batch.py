@@ -1,13 +1,16 @@
 """diagnose-batch and sweep on dask.distributed: reports, tables, resuming, bad input.
 
-One local cluster of two single-threaded worker processes serves the module (closed at its
-end); the commands reach it through --scheduler, as they would reach a lab's cluster. One
+A cluster as a lab runs one serves the module: a ``dask scheduler`` process and a ``dask worker``
+process with two single-threaded workers, on loopback (stopped at its end); the commands reach
+it through --scheduler. One
 sweep starts (and closes) its own local cluster, as the commands do by default.
 """
 
 import hashlib
 import json
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +30,39 @@ TRUTHS = {"plain.csv": (), "lagging.csv": ("field_lag",), "hysteretic.csv": ("hy
 
 
 @pytest.fixture(scope="module")
-def scheduler():
-    from dask.distributed import LocalCluster
+def scheduler(tmp_path_factory):
+    """A scheduler and two workers as separate processes, started as docs/batch.md starts them on a cluster."""
+    log = tmp_path_factory.mktemp("dask") / "scheduler.log"
+    with open(log, "w") as sink:  # a file, not a pipe: a pipe nobody reads would block the scheduler
+        started = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                    "--dashboard-address", ":0"], stderr=sink)
+    workers = None
+    try:
+        address = _scheduler_address(log)
+        workers = subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nworkers", "2", "--nthreads",
+                                    "1", "--memory-limit", batch_cluster.WORKER_MEMORY, "--dashboard-address", ":0"],
+                                   stderr=subprocess.DEVNULL)
+        from dask.distributed import Client
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
-        yield cluster.scheduler_address
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        for process in (workers, started):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=30)
+
+
+def _scheduler_address(log: Path, timeout_s: float = 60.0) -> str:
+    """The address a ``dask scheduler`` process logs ("Scheduler at: tcp://...")."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if "Scheduler at:" in line:
+                return line.split("Scheduler at:", 1)[1].strip()
+        time.sleep(0.2)
+    raise RuntimeError(f"the dask scheduler did not start: {log.read_text()[-500:]}")
 
 
 def _write_recording(path: Path, mechanisms, seed: int) -> None:

@@ -19,6 +19,10 @@ from contextlib import contextmanager
 from kernel.validation import ParameterError
 
 CONNECT_TIMEOUT_S = 10.0
+# Memory of each local worker: Dask pauses a worker at 80 % of it and restarts one that passes 95 %
+# (its task then fails and is reported in the table). One diagnosis of a 10-minute infusion recording
+# peaks at 0.23 GB resident (measured with /usr/bin/time); 2 GiB leaves room for long 1 kHz recordings.
+WORKER_MEMORY = "2GiB"
 
 
 def default_workers() -> int:
@@ -73,7 +77,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *, pro
         return
     count = workers or default_workers()
     with LocalCluster(n_workers=count, threads_per_worker=1, processes=processes, dashboard_address=":0",
-                      silence_logs=logging.ERROR) as cluster:
+                      memory_limit=WORKER_MEMORY, silence_logs=logging.ERROR) as cluster:
         with Client(cluster) as client:
             yield client
 
