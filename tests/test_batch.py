@@ -275,3 +275,15 @@ def test_latin_hypercube_has_one_point_in_every_stratum_of_every_axis():
         assert sorted(np.floor(unit * 8).astype(int)) == list(range(8))
     assert sweep_points(axes, samples=8, seed=3).equals(points)  # the seed fixes the design
     assert not sweep_points(axes, samples=8, seed=4).equals(points)
+
+
+def test_three_parameters_give_a_pair_plot(tmp_path, scheduler):
+    out = tmp_path / "sweep3"
+    assert main(["sweep", "infusion_medium", "--vary", "Q=5e-11:1.5e-10", "--vary", "kappa=1e-18:1e-16:log",
+                 "--vary", "youngs_modulus_Pa=1000:4000", "--samples", "6", "--out", str(out),
+                 "--scheduler", scheduler]) == 0
+    assert len(pd.read_parquet(out / "sweep.parquet")) == 6
+    from matplotlib.image import imread
+
+    image = imread(out / "sweep.png")
+    assert image.shape[0] > 800 and abs(image.shape[1] / image.shape[0] - 1.0) < 0.3  # a square grid of panels

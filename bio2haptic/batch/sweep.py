@@ -322,8 +322,30 @@ def _edges(axis: Axis) -> np.ndarray:
     return np.exp(edges) if axis.log else edges
 
 
+def _pair_plot(ok: pd.DataFrame, axes: list[Axis], new_figure) -> list:
+    """Every pair of parameters as a scatter coloured by the plateau; the plateau against each on the diagonal."""
+    n = len(axes)
+    figure, grid = new_figure(n, n, figsize=(2.8 * n + 1.2, 2.8 * n), squeeze=False)
+    points = None
+    for row, y in enumerate(axes):
+        for column, x in enumerate(axes):
+            axis = grid[row][column]
+            if row == column:
+                axis.plot(ok[x.name], ok["plateau_Nmm"], "o", ms=3)
+                axis.set_xscale("log" if x.log else "linear")
+                axis.set_ylabel("plateau [N·mm]", fontsize=8)
+            else:
+                points = axis.scatter(ok[x.name], ok[y.name], c=ok["plateau_Nmm"], cmap="viridis", s=12)
+                _label_plane(axis, x, y)
+            axis.set_xlabel(x.name, fontsize=8)
+            axis.tick_params(labelsize=7)
+    if points is not None:
+        figure.colorbar(points, ax=[axis for row in grid for axis in row], label="plateau torque [N·mm]")
+    return [axis for row in grid for axis in row]
+
+
 def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], *, gridded: bool) -> None:
-    """Plateau (and peak) torque against the parameter: a line for one, a heatmap for two, panels for more."""
+    """Plateau (and peak) torque against the parameters: a line for one, a heatmap for two, a pair plot for more."""
     from bio2haptic.plots import new_figure
 
     ok = table[table["error"].isna()] if "plateau_Nmm" in table else table.iloc[0:0]
@@ -343,6 +365,9 @@ def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], 
         figure.colorbar(points, ax=axis, label="plateau torque [N·mm]")
         _label_plane(axis, x, y)
         panels = [axis]
+    elif len(axes) > 2:
+        panels = _pair_plot(ok, axes, new_figure)
+        figure = panels[0].figure
     else:
         figure, panels = new_figure(1, len(axes), figsize=(5.4 * len(axes), 4.0), squeeze=False, sharey=True)
         panels = list(panels[0])
