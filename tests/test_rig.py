@@ -122,6 +122,11 @@ def test_recording_as_tdms_for_labview(rig, tmp_path):
     np.testing.assert_array_equal(group["sample"][:], np.arange(len(group["sample"])))
     assert len(group["sample"]) >= 30  # at least the lead
     assert {"t_s", "T_ref_Nmm", "T_Nmm", "alpha", "coil_C", "flags"} <= {channel.name for channel in group.channels()}
+    torque = group["T_Nmm"]  # a LabVIEW waveform: start time, increment, unit
+    assert torque.properties["wf_increment"] == pytest.approx(1e-3) and torque.properties["unit_string"] == "N·mm"
+    assert abs(torque.properties["wf_start_time"] - np.datetime64("now")) < np.timedelta64(300, "s")
+    assert len(torque.time_track()) == len(torque)
+    assert TdmsFile.read(tmp_path / "run.tdms").properties["bio2haptic_version"]
 
 
 def test_a_rig_that_never_answers_leaves_no_recording(tmp_path):

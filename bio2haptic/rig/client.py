@@ -14,6 +14,7 @@ import os
 import socket
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = ["Recorder", "StreamResult", "stream"]
 
 FLUSH_S = 0.1
 COLUMNS = ("t_s", "sample", "T_ref_Nmm", "T_Nmm", "alpha", "coil_C", "flags")
+UNITS = ("s", "", "N·mm", "N·mm", "", "°C", "")  # TDMS unit_string of each channel (LabVIEW shows it)
 
 
 RECORD_SUFFIXES = (".csv", ".tdms")
@@ -52,6 +54,8 @@ class Recorder:
         self.period_s = period_s
         self.tdms = self.path.suffix.lower() == ".tdms"
         self.rows: list[tuple] = []
+        self.started = False  # the first TDMS segment (with the properties) is written
+        self.start_utc = datetime.now(timezone.utc).replace(tzinfo=None)
         if self.tdms:
             self.path.write_bytes(b"")
         else:
@@ -73,10 +77,12 @@ class Recorder:
             from nptdms import ChannelObject, TdmsWriter
 
             columns = list(zip(*self.rows))
+            channels = [ChannelObject("telemetry", name, np.asarray(values), properties=properties)
+                        for name, values, properties in zip(COLUMNS, columns, self._channel_properties())]
             with TdmsWriter(self.path, mode="a") as writer:
-                writer.write_segment([ChannelObject("telemetry", name, np.asarray(values))
-                                      for name, values in zip(COLUMNS, columns)])
+                writer.write_segment([*self._tdms_header(), *channels])
                 self.rows = []
+            self.started = True
         elif self.rows:
             self.file.write("".join(f"{t:.6f},{sample},{reference:.7g},{measured:.7g},{alpha:.7g},{coil:.5g},{flags}\n"
                                     for t, sample, reference, measured, alpha, coil, flags in self.rows))
@@ -84,6 +90,26 @@ class Recorder:
             self.file.flush()
             os.fsync(self.file.fileno())
         self.last_flush = time.perf_counter()
+
+    def _tdms_header(self) -> list:
+        """The file's and the group's properties, with the first segment only."""
+        if self.started:
+            return []
+        from nptdms import GroupObject, RootObject
+
+        from ..provenance import package_version
+
+        return [RootObject({"name": "bio2haptic rig telemetry", "bio2haptic_version": package_version(),
+                            "sample_period_s": self.period_s}),
+                GroupObject("telemetry", {"description": "one row per 1 kHz control period of the rig"})]
+
+    def _channel_properties(self) -> list[dict]:
+        """LabVIEW's waveform properties (start, increment, unit), with the first segment only."""
+        if self.started:
+            return [{} for _ in COLUMNS]
+        start = np.datetime64(self.start_utc, "us")
+        return [{"wf_start_time": start, "wf_increment": self.period_s, "wf_start_offset": 0.0, "unit_string": unit}
+                for unit in UNITS]
 
     def close(self) -> None:
         self.flush()
