@@ -7,7 +7,7 @@ A case is one TOML file (``cases/NAME.toml``)::
                 [model.overrides] of single parameter values
     [schedule]  infusion: program = [[duration_s, Q_start_m3_s, Q_end_m3_s], ...]
     [motion]    needle: arguments of NeedleMotion.standard (depth_m, speed_m_s, hold_s, ...)
-    [scaling]   mode, gain (see bio2haptic.reference)
+    [scaling]   mode, gain, range = [low, high] of the signal [Pa or N] (see bio2haptic.reference)
     [render]    controller = "hhc" | "ffpi" | "pid", playback_s (optional)
     [interactive]  optional: mode = "needle" (needle cases: lead_mm_per_turn 2-10, z0_m the
                 needle depth at knob angle 0) or "syringe" (infusion cases: lead_mm_per_turn
@@ -43,7 +43,7 @@ SECTIONS = {
     "model": {"kind", "infusion_parameters", "needle_parameters", "mechanisms", "needle_mechanisms", "overrides"},
     "schedule": {"program"},
     "motion": {"depth_m", "speed_m_s", "hold_s", "retraction_speed_m_s", "start_m", "acceleration_m_s2", "rest_s"},
-    "scaling": {"mode", "gain", "force_gain"},
+    "scaling": {"mode", "gain", "force_gain", "range"},
     "render": {"controller", "playback_s"},
     "interactive": {"mode", "lead_mm_per_turn", "z0_m", "syringe", "syringe_bore_mm"},
 }

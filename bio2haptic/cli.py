@@ -63,6 +63,9 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                         help="controller on the knob (default: the case's, hhc)")
     render.add_argument("--seed", type=int, default=0, help="seed of the knob model's sensor noise (default 0)")
+    render.add_argument("--family-scaling", choices=["log", "power", "normalized"], default=None,
+                        help="a family: map every member with this perceptual scaling over the signal range they "
+                        "share, so members a hand can tell apart stay apart (default: each case's own scaling)")
     render.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
     render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>, for a family "
@@ -234,9 +237,12 @@ def _render(args: argparse.Namespace) -> None:
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
+    if args.family_scaling and len(cases) < 2:
+        raise ValueError("--family-scaling maps the members of a family: name at least two cases")
     out = args.out or _family_folder([case.name for case in cases])
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
-    family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed)
+    family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed,
+                                    scaling=args.family_scaling)
     family = pipeline.write_family(family, out, force=args.force)
     for rendering in family.renderings:
         _print_rendering(rendering)

@@ -23,7 +23,7 @@ from . import atomic, io, perception, plots
 from .cases import Case
 from .knob import KNOB_ACTUATOR, Knob, check_controller, knob_files, load_knob
 from .provenance import provenance
-from .reference import TorqueReference
+from .reference import MODES, TorqueReference
 from .tissue import TissueSignal, case_files, case_parameters, features, plateau_Nmm, tissue_signal, torque_reference
 
 __all__ = ["Rendering", "Family", "render", "write", "render_family", "write_family", "family_outputs",
@@ -187,8 +187,13 @@ class Family:
 
 
 def render_family(cases: list[Case], knob: Knob | None = None, *, controller: str | None = None, seed: int = 0,
-                  thresholds: perception.Thresholds = perception.Thresholds()) -> Family:
-    """Render several cases on one knob and check that their plateaus feel different (nothing written)."""
+                  thresholds: perception.Thresholds = perception.Thresholds(), scaling: str | None = None) -> Family:
+    """Render several cases on one knob and check that their plateaus feel different (nothing written).
+
+    ``scaling`` (``log``, ``power`` or ``normalized``) maps every member with that mode over the
+    range of the tissue signal the members share (:func:`shared_scaling`) instead of each
+    case's own scaling; the reports say which was used.
+    """
     if len(cases) < 2:
         raise ParameterError(f"a family compares at least two cases, got {len(cases)}")
     names = [case.name for case in cases]
@@ -196,6 +201,8 @@ def render_family(cases: list[Case], knob: Knob | None = None, *, controller: st
     if repeated:
         raise ParameterError(f"case(s) {repeated} named more than once in one family")
     knob = knob or load_knob()
+    if scaling is not None:
+        cases = shared_scaling(cases, scaling)
     renderings = [render(case, knob, controller=controller, seed=seed, thresholds=thresholds) for case in cases]
     plateaus = [rendering.report["plateau_Nmm"] for rendering in renderings]
     check = perception.discriminability_check(names, plateaus, thresholds)
@@ -205,6 +212,21 @@ def render_family(cases: list[Case], knob: Knob | None = None, *, controller: st
         "verdict": [rendering.report["verdict"] for rendering in renderings],
     })
     return Family(renderings, check, table)
+
+
+def shared_scaling(cases: list[Case], mode: str) -> list[Case]:
+    """The cases with scaling ``mode`` over the range of tissue signal magnitudes they span together."""
+    if mode not in MODES or mode == "physical":
+        raise ParameterError(f"a family's shared scaling must be one of {[m for m in MODES if m != 'physical']}, "
+                             f"got {mode!r}")
+    kinds = sorted({case.kind for case in cases})
+    if kinds not in (["infusion"], ["needle"]):
+        raise ParameterError(f"a shared scaling maps one signal: the family's cases must all be infusion or all "
+                             f"needle cases, got {kinds}")
+    signals = [tissue_signal(case) for case in cases]
+    magnitudes = [np.abs(s.pressure_Pa if kinds == ["infusion"] else s.force_N) for s in signals]
+    shared = [float(min(m.min() for m in magnitudes)), float(max(m.max() for m in magnitudes))]
+    return [dataclasses.replace(case, scaling={**case.scaling, "mode": mode, "range": shared}) for case in cases]
 
 
 def family_outputs(names: list[str], out_dir: Path) -> list[Path]:

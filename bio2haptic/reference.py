@@ -13,6 +13,10 @@ Scaling modes (``Scaling.mode``):
 - ``power`` — perceptual, Stevens: equal steps of perceived force, perceived ∝ T^a with
   a = 1.7 (handgrip force, Stevens 1957, Psychol Rev 64:153): T = (T_lo^a + (T_hi^a − T_lo^a)·u)^(1/a).
 
+The perceptual and normalized modes map the signal's own range by default; with
+``signal_range`` they map a range shared by several cases (a family), so the members keep
+their order and their differences are rendered on one perceptual scale.
+
 The knob is a brake: it renders resistance, so the signal's magnitude is used (a needle
 force that changes sign on retraction is rendered as |F|). Values outside [T_lo, T_hi]
 are clipped and counted, never silently.
@@ -56,6 +60,7 @@ class Scaling:
     torque_low_Nmm: float = TORQUE_LOW_NMM
     torque_high_Nmm: float = TORQUE_HIGH_NMM
     pressure_gain: float = 0.0  # N·mm per kPa added on top of a force (a full procedure)
+    signal_range: tuple[float, float] | None = None  # [Pa or N] mapped onto the torque range (None: the signal's own)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -65,6 +70,13 @@ class Scaling:
         check_positive("scaling gain", self.gain, "N mm per kPa, or per N mm of arm torque", 1e6)
         check_range("torque range low end", self.torque_low_Nmm, "N mm", 0.0, 1e4)
         check_range("torque range high end", self.torque_high_Nmm, "N mm", self.torque_low_Nmm, 1e4)
+        if self.signal_range is not None:
+            if self.mode == "physical":
+                raise ParameterError("a signal range applies to the normalized, log and power modes, not 'physical'")
+            low, high = self.signal_range
+            low = check_range("signal range low end", low, self.unit, 0.0, math.inf, low_inclusive=True)
+            high = check_range("signal range high end", high, self.unit, low, math.inf)
+            object.__setattr__(self, "signal_range", (low, high))
 
     @property
     def unit(self) -> str:
@@ -76,9 +88,11 @@ class Scaling:
                 return f"physical: T = {self.torque_low_Nmm:g} + {self.gain:g} N mm/kPa * p"
             pressure = f" + {self.pressure_gain:g} N mm/kPa * p" if self.pressure_gain else ""
             return f"physical: T = {self.torque_low_Nmm:g} + |F| * {MOMENT_ARM_MM:g} mm * {self.gain:g}{pressure}"
-        return {"normalized": "normalized per case", "log": "logarithmic (Fechner, equal JND steps)",
+        over = (f" of {self.signal_range[0]:.4g}-{self.signal_range[1]:.4g} {self.unit} (shared by a family)"
+                if self.signal_range else "")
+        return {"normalized": "normalized", "log": "logarithmic (Fechner, equal JND steps)",
                 "power": f"power law (Stevens, exponent {STEVENS_EXPONENT})"}[self.mode] + \
-            f" into [{self.torque_low_Nmm:g}, {self.torque_high_Nmm:g}] N mm"
+            f"{over or ' per case'} into [{self.torque_low_Nmm:g}, {self.torque_high_Nmm:g}] N mm"
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,8 +122,8 @@ def scale(signal, scaling: Scaling) -> tuple[np.ndarray, int, float]:
         per_unit = scaling.gain / 1000.0 if scaling.signal == "pressure" else MOMENT_ARM_MM * scaling.gain
         torque = low + per_unit * magnitude
     else:
-        span = magnitude.max() - magnitude.min()
-        u = (magnitude - magnitude.min()) / span if span > 0 else np.zeros_like(magnitude)
+        bottom, top = scaling.signal_range or (magnitude.min(), magnitude.max())
+        u = np.clip((magnitude - bottom) / (top - bottom), 0.0, 1.0) if top > bottom else np.zeros_like(magnitude)
         if scaling.mode == "normalized":
             torque = low + (high - low) * u
         elif scaling.mode == "log":

@@ -142,7 +142,12 @@ def case_scaling(case: Case) -> Scaling:
                              "scaling mode must be 'physical'")
     signal = "force" if case.kind == "needle" else "pressure"
     default = DEFAULT_FORCE_GAIN if signal == "force" else DEFAULT_PRESSURE_GAIN
-    return Scaling(mode=mode, signal=signal, gain=float(case.scaling.get("gain", default)))
+    shared = case.scaling.get("range")
+    if shared is not None and (not isinstance(shared, (list, tuple)) or len(shared) != 2):
+        raise ParameterError(f"case {case.name!r} [scaling]: range must be [low, high] of the {signal} "
+                             f"[{'N' if signal == 'force' else 'Pa'}], got {shared!r}")
+    return Scaling(mode=mode, signal=signal, gain=float(case.scaling.get("gain", default)),
+                   signal_range=tuple(shared) if shared is not None else None)
 
 
 def torque_reference(case: Case, tissue: TissueSignal) -> TorqueReference:

@@ -69,3 +69,34 @@ def test_feasibility_flags_what_the_loop_cannot_follow():
     assert perception.feasibility_check(t, slow, 10.0, 6000.0).status == "pass"
     result = perception.feasibility_check(t, fast, 10.0, 6000.0)
     assert result.status == "warn" and result.values["f95_Hz"] == pytest.approx(30.0, abs=0.2)
+
+
+def test_a_shared_log_scaling_makes_the_papers_family_discriminable():
+    """The seed paper's three infusion cases are under one JND apart when rendered physically; a
+    logarithmic scaling over the range they share keeps their order and sets them >= 1 JND apart."""
+    from bio2haptic import pipeline
+    from bio2haptic.cases import load_case
+
+    family = [load_case(name) for name in ("infusion_low", "infusion_medium", "infusion_high")]
+    physical = pipeline.render_family(family)
+    shared = pipeline.render_family(family, scaling="log")
+    assert physical.check.status == "fail" and shared.check.status == "pass"
+    assert list(shared.table["plateau_Nmm"]) == sorted(shared.table["plateau_Nmm"])  # the order is kept
+    assert min(shared.check.values["relative_steps"]) >= shared.check.values["jnd"]
+    ranges = {rendering.reference.scaling.signal_range for rendering in shared.renderings}
+    assert len(ranges) == 1 and next(iter(ranges))[0] == 0.0
+    assert "shared by a family" in shared.renderings[0].report["scaling"]["description"]
+
+
+def test_a_shared_scaling_is_refused_where_it_cannot_apply():
+    from bio2haptic import pipeline
+    from bio2haptic.cases import load_case
+
+    with pytest.raises(ParameterError, match="must all be infusion or all needle"):
+        pipeline.shared_scaling([load_case("infusion_low"), load_case("needle_fast")], "log")
+    with pytest.raises(ParameterError, match="must be one of"):
+        pipeline.shared_scaling([load_case("infusion_low"), load_case("infusion_high")], "physical")
+    with pytest.raises(ParameterError, match="not 'physical'"):
+        Scaling(mode="physical", signal_range=(0.0, 1.0))
+    with pytest.raises(ParameterError, match="signal range high end"):
+        Scaling(mode="log", signal_range=(10.0, 5.0))
