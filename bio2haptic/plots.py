@@ -6,6 +6,7 @@ package can be used inside a notebook or a GUI without switching their backend.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,17 @@ def _shade_phases(axis, t, phase) -> list:
     return handles
 
 
+def _limit_to_bulk(axis, values: np.ndarray, floor: float, unit: str) -> None:
+    """Scale the axis to the bulk of ``values`` (99.5th percentile of |v|, at least ``floor``) and say
+    how far the few samples beyond go, so one spike (a puncture) does not flatten the rest."""
+    bulk = max(float(np.percentile(np.abs(values), 99.5)), floor) * 1.15
+    peak = float(np.max(np.abs(values)))
+    axis.set_ylim(-bulk, bulk)
+    if peak > bulk:
+        axis.text(0.01, 0.95, f"{np.count_nonzero(np.abs(values) > bulk)} samples beyond the axis, up to "
+                  f"{peak:.0f} {unit}", transform=axis.transAxes, fontsize=7, va="top", color="tab:red")
+
+
 def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     """Tissue signal; torque reference vs rendered torque with the JND band; error; phases shaded."""
     jnd = next((c.values.get("jnd") for c in checks if "jnd" in c.values), None) or 0.127
@@ -95,9 +107,11 @@ def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     middle.grid(alpha=0.3)
     _shade_phases(middle, t, reference.phase)
 
-    bottom.plot(t, run.T_Nmm - run.T_ref_Nmm, color="tab:blue", lw=0.8)
-    bottom.plot(t, band, color="0.5", lw=0.8, ls="--")
+    error = (run.T_Nmm - run.T_ref_Nmm).to_numpy()
+    bottom.plot(t, error, color="tab:blue", lw=0.8)
+    bottom.plot(t, band, color="0.5", lw=0.8, ls="--", label="± 1 JND")
     bottom.plot(t, -band, color="0.5", lw=0.8, ls="--")
+    _limit_to_bulk(bottom, error, 2.0 * float(np.max(band)), "N·mm")
     bottom.set_ylabel("error [N·mm]")
     bottom.set_xlabel("playback time [s]")
     bottom.grid(alpha=0.3)
@@ -152,13 +166,19 @@ def identification_figure(path: Path, sweeps, tables) -> None:
 
 def pwm_study_figure(path: Path, loops) -> None:
     """Loops per carrier frequency (as the seed paper's Fig. 4(a)) and their metrics."""
-    figure, axes = new_figure(1, len(loops) + 1, figsize=(3.0 * (len(loops) + 1), 3.2))
+    columns = math.ceil((len(loops) + 1) / 2)  # two rows: a readable page, not one long strip
+    figure, grid = new_figure(2, columns, figsize=(3.2 * columns, 6.4), squeeze=False, sharey=False)
+    axes = [axis for row in grid for axis in row]
     for axis, loop in zip(axes, loops):
         axis.plot(loop.alpha, loop.torque_Nmm, lw=0.6, color="tab:blue")
         axis.set_title(f"{loop.pwm_frequency_Hz:g} Hz carrier", fontsize=9)
         axis.set_xlabel("duty α [-]")
         axis.grid(alpha=0.3)
-    axes[0].set_ylabel("measured torque [N·mm]")
+    for row in grid:
+        row[0].set_ylabel("measured torque [N·mm]")
+    for axis in axes[len(loops) + 1:]:
+        axis.set_visible(False)
+    axes = axes[:len(loops) + 1]
     carriers = [loop.pwm_frequency_Hz for loop in loops]
     metrics_axis = axes[-1]
     metrics_axis.semilogx(carriers, [loop.branch_gap_Nmm for loop in loops], "o-", label="branch gap [N·mm]")

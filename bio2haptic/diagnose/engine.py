@@ -77,6 +77,8 @@ class Diagnosis:
     quality: dict = field(default_factory=dict)  # how well the nominal refit captures the recording
     misfit: list = field(default_factory=list)  # reasons the nominal model does not suit it (verdict nominal_misfit)
     suggestion: str = ""
+    recording: object = None  # the cleaned recording table (pandas), inputs included
+    held_out: np.ndarray | None = None  # samples held out of the fits (None: a separate held-out recording)
 
     def to_pandas(self):
         """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
@@ -429,7 +431,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, [*recording.warnings, *_at_bounds(subject, baseline)],
-                          quality, misfit, suggestion)
+                          quality, misfit, suggestion, recording.table,
+                          None if problem.holdout is not None else problem.holdout_mask)
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 

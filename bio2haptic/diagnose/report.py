@@ -157,27 +157,70 @@ def write_outputs(d: Diagnosis, json_path: Path | None, figure_path: Path | None
     return targets
 
 
+DOMAIN_VIEWS = {  # the plot each field draws of its own recordings: (x column, label, measured label)
+    "needle": ("z_m", "depth z [m]", "F [N]"),
+    "actuator": ("alpha", "duty α [-]", "T [N mm]"),
+    "damper": ("v_m_s", "velocity v [m/s]", "F [N]"),
+    "infusion": ("infused_uL", "infused volume [µL]", "p [Pa]"),
+}
+
+
+def _domain_x(d: Diagnosis) -> tuple[np.ndarray, str] | None:
+    """The x of the kind's own view (F-z, T-α, F-v, p-V), from the recording's columns."""
+    column, label, _ = DOMAIN_VIEWS[d.kind]
+    table = d.recording
+    if table is None:
+        return None
+    if d.kind == "infusion":
+        flow, t = table["Q_m3_s"].to_numpy(), table["t_s"].to_numpy()
+        return 1e9 * np.concatenate([[0.0], np.cumsum(0.5 * (flow[1:] + flow[:-1]) * np.diff(t))]), label
+    if d.kind == "damper" and column not in table:
+        return np.gradient(table["x_m"].to_numpy(), table["t_s"].to_numpy()), label
+    if d.kind == "actuator" and column not in table:
+        return table["i_A"].to_numpy(), "coil current i [A]"
+    return table[column].to_numpy(), label
+
+
 def diagnosis_figure(path: Path, d: Diagnosis) -> None:
-    """Recording, refitted nominal model and improved model; residuals with the mismatch windows."""
+    """The recording (on top), the refitted nominal and improved models, residuals with the mismatch
+    windows and the held-out blocks shaded, and the kind's own view (F-z, T-α, F-v or p-V)."""
     from bio2haptic.plots import new_figure
 
-    unit = {"infusion": "p [Pa]", "needle": "F [N]", "actuator": "T [N mm]", "damper": "F [N]"}[d.kind]
-    figure, (top, bottom) = new_figure(2, 1, figsize=(9.0, 6.4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
-    top.plot(d.t_s, d.measured, color="0.55", lw=0.8, label="recording")
+    unit = DOMAIN_VIEWS[d.kind][2]
+    figure, (top, bottom, view) = new_figure(3, 1, figsize=(9.0, 9.0), gridspec_kw={"height_ratios": [2, 1, 1.6]})
+    bottom.sharex(top)
+    label = "with " + " + ".join(sorted(d.improved.mechanisms - d.baseline.mechanisms)) if d.improved else ""
     top.plot(d.t_s, d.baseline.prediction, color="tab:blue", lw=1.2, label="refitted nominal model")
     bottom.plot(d.t_s, d.measured - d.baseline.prediction, color="tab:blue", lw=0.8, label="nominal residual")
     if d.improved is not None:
-        label = "with " + " + ".join(sorted(d.improved.mechanisms - d.baseline.mechanisms))
         top.plot(d.t_s, d.improved.prediction, color="tab:red", lw=1.2, label=label)
-        bottom.plot(d.t_s, d.measured - d.improved.prediction, color="tab:red", lw=0.8, label="residual " + label)
+        bottom.plot(d.t_s, d.measured - d.improved.prediction, color="tab:red", lw=0.8, alpha=0.8,
+                    label="residual " + label)
+    top.plot(d.t_s, d.measured, ".", color="0.25", ms=1.5, zorder=3, label="recording")  # drawn last: visible
     for index, window in enumerate(d.mismatch):
         for axis in (top, bottom):
             axis.axvspan(window.t_start_s, window.t_end_s, color="gold", alpha=0.3, lw=0,
                          label="mismatch window" if index == 0 and axis is bottom else None)
+    if d.held_out is not None and d.held_out.any():
+        bottom.fill_between(d.t_s, 0, 1, where=d.held_out, color="0.5", alpha=0.12, lw=0,
+                            transform=bottom.get_xaxis_transform(), label="held out of the fits")
     top.set_ylabel(unit)
     bottom.set_ylabel("residual " + unit)
     bottom.set_xlabel("t [s]")
     top.set_title(f"{d.kind} diagnosis: verdict {d.verdict}")
     top.legend(loc="best", fontsize=8)
-    bottom.legend(loc="best", fontsize=8)
+    bottom.legend(loc="best", fontsize=7)
+    domain = _domain_x(d)
+    if domain is not None:
+        x, x_label = domain
+        view.plot(x, d.measured, ".", color="0.25", ms=1.5, label="recording")
+        view.plot(x, d.baseline.prediction, color="tab:blue", lw=0.9, label="refitted nominal model")
+        if d.improved is not None:
+            view.plot(x, d.improved.prediction, color="tab:red", lw=0.9, label=label)
+        view.set_xlabel(x_label)
+        view.set_ylabel(unit)
+        view.legend(loc="best", fontsize=7)
+        view.grid(alpha=0.3)
+    else:
+        view.set_visible(False)
     figure.savefig(path, dpi=120)
