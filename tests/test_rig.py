@@ -107,6 +107,27 @@ def test_loopback_stream_records_every_sample_as_sent_or_flagged(rig, tmp_path):
     assert recording["T_Nmm"].between(0.0, 320.0).all()
 
 
+def test_a_watched_stream_reports_its_telemetry_and_stops_on_its_event(rig, tmp_path):
+    t = np.arange(0.0, 30.0, 1e-3)
+    reference = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * t)
+    stop, seen, sessions = threading.Event(), [], []
+
+    def on_telemetry(first, records):
+        seen.append((first, len(records)))
+        if first + len(records) >= 300:
+            stop.set()  # as the console's STOP button does, from another thread
+
+    result = stream(reference, f"udp://127.0.0.1:{rig.address[1]}", KEY, tmp_path / "run.csv", progress=False,
+                    on_telemetry=on_telemetry, on_session=sessions.append, stop_event=stop)
+    assert result.stopped_by_user and len(sessions) == 1 and sessions[0].done
+    assert sum(count for _, count in seen) == len(pd.read_csv(tmp_path / "run.csv"))  # every block, recorded too
+    assert result.samples_received < t.size // 2  # stopped long before the end
+    deadline = time.perf_counter() + 10.0
+    while rig.core.armed and time.perf_counter() < deadline:
+        time.sleep(0.02)
+    assert not rig.core.armed and rig.core.reason in (p.REASON_STOPPED, p.REASON_WATCHDOG)
+
+
 def test_recording_as_tdms_for_labview(rig, tmp_path):
     from nptdms import TdmsFile
 

@@ -89,8 +89,14 @@ class Recorder:
 
 
 def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float = 0.03, period_s: float = 1e-3,
-           progress=True, answer_timeout_s: float = 1.0) -> StreamResult:
+           progress=True, answer_timeout_s: float = 1.0, on_telemetry=None, on_session=None,
+           stop_event=None) -> StreamResult:
     """Open a session with the rig, stream the reference, record the telemetry, stop.
+
+    A caller that watches the stream (the console) passes ``on_telemetry(first_sample,
+    records)``, called after each block is recorded; ``on_session(session)``, called once
+    with the :class:`HostSession` so its status can be read; and ``stop_event`` (a
+    ``threading.Event``): setting it ends the stream as Ctrl-C does, STOP sent at once.
 
     The recording is opened before the rig is touched (a path that cannot be written stops
     here, not with the rig armed) and removed again if the rig never answered. STOP is sent
@@ -103,7 +109,15 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
         raise ParameterError(f"cannot resolve rig host {host!r}: {error.strerror}") from None
     session = HostSession(key, reference_Nmm, period_s=period_s, lead_s=lead_s, answer_timeout_s=answer_timeout_s)
     recorder = Recorder(record, period_s)
-    session.on_telemetry = recorder.write
+    if on_telemetry is None:
+        session.on_telemetry = recorder.write
+    else:
+        def watched(first, records):
+            recorder.write(first, records)
+            on_telemetry(first, records)
+        session.on_telemetry = watched
+    if on_session is not None:
+        on_session(session)
     link = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     link.settimeout(0.002)
 
@@ -115,6 +129,9 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
     started = last_report = time.perf_counter()
     try:
         while not session.done:
+            if stop_event is not None and stop_event.is_set():
+                stopped_by_user = True
+                break
             send(session.poll(time.perf_counter() - started))
             try:
                 datagram, _ = link.recvfrom(p.MAX_DATAGRAM + 1)
