@@ -333,7 +333,7 @@ def _rig_sim(args: argparse.Namespace) -> None:
 
 
 def _stream(args: argparse.Namespace) -> int:
-    from . import io, pipeline
+    from . import io, perception, pipeline
     from .rig import protocol
     from .rig.client import check_record_path, stream
 
@@ -346,10 +346,7 @@ def _stream(args: argparse.Namespace) -> int:
     io.refuse_overwrite([args.record], args.force)
     _check_actuator(args.actuator)
     _, reference, checks = pipeline.prepare_reference(case, actuator=args.actuator)
-    failed = [check for check in checks if check.status == "fail"]
-    if failed and not args.force:
-        raise ValueError(f"case {case.name!r} fails its perceptual check {failed[0].name!r} ({failed[0].message}); "
-                         "pass --force to stream it anyway")
+    perception.refuse_failed(case.name, checks, args.force)
 
     def terminate(signum, frame):  # SIGTERM ends the stream as Ctrl-C does: STOP sent, recording closed
         print("bio2haptic stream: terminated (SIGTERM); the rig was sent STOP and the recording holds what arrived",
@@ -612,17 +609,21 @@ def main(argv: list[str] | None = None) -> int:
             return _interrupted(args.command, interrupts.received() or interrupts.Interrupted(signal.SIGINT))
 
 
+REPORTED_ERRORS = (ValueError, OSError, RuntimeError)  # bad input (ParameterError), a file, a solver
+
+
+def error_message(error: Exception) -> str:
+    """The one line said for a bad-input, file or solver error (the console shows the same)."""
+    message = f"file error: {error}" if isinstance(error, OSError) else str(error)
+    return "; ".join(line.strip() for line in message.splitlines() if line.strip())
+
+
 def _main(args: argparse.Namespace) -> int:
     try:
         return _run(args)
-    except ValueError as error:  # ParameterError and other bad input
-        message = str(error)
-    except OSError as error:
-        message = f"file error: {error}"
-    except RuntimeError as error:  # a solver that did not converge
-        message = str(error)
+    except REPORTED_ERRORS as error:
+        message = error_message(error)
     interrupts.raise_if_received()  # an error caused by the interruption is reported as one
-    message = "; ".join(line.strip() for line in message.splitlines() if line.strip())  # one line
     print(f"bio2haptic {args.command}: error: {message}", file=sys.stderr)
     return 2
 

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tissue_models.validation import check_range
+from tissue_models.validation import ParameterError, check_range
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 
@@ -145,3 +145,11 @@ def fidelity_check(reference_Nmm, rendered_Nmm, thresholds: Thresholds) -> Check
 def overall(checks) -> str:
     statuses = {check.status for check in checks}
     return FAIL if FAIL in statuses else (WARN if WARN in statuses else PASS)
+
+
+def refuse_failed(case_name: str, checks, force: bool) -> None:
+    """A case that fails a perceptual check is not streamed to the knob unless forced."""
+    failed = [check for check in checks if check.status == "fail"]
+    if failed and not force:
+        raise ParameterError(f"case {case_name!r} fails its perceptual check {failed[0].name!r} "
+                             f"({failed[0].message}); pass --force to stream it anyway")
