@@ -154,6 +154,7 @@ def _build_parser() -> argparse.ArgumentParser:
     diagnosis.add_argument("--force", action="store_true", help="overwrite existing outputs")
     _add_diagnose_batch(commands)
     _add_sweep(commands)
+    _add_console(commands)
 
     study = commands.add_parser(
         "pwm-study",
@@ -471,7 +472,7 @@ def _diagnose(args: argparse.Namespace) -> None:
 
 
 # Commands whose Ctrl-C handling is their own (the rig is stopped, the recording closed).
-OWN_INTERRUPT_HANDLING = ("stream", "rig-sim")
+OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 
 COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
@@ -580,6 +581,41 @@ def _sweep(args: argparse.Namespace) -> None:
 
 
 COMMANDS["sweep"] = _sweep
+
+
+# -- console: the case library and the live rig in a browser page -------------------------------
+def _add_console(commands) -> None:
+    console = commands.add_parser(
+        "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
+        description="Serves the console (Bokeh server) on loopback unless told otherwise; binding elsewhere prints "
+        "a URL with a generated access token. The rig key is read here and never sent to the page. Ctrl-C stops.")
+    console.add_argument("--rig", default=None, metavar="udp://HOST:PORT", help="the rig the page streams to "
+                         "(editable in the page)")
+    console.add_argument("--key-file", type=Path, default=None, help="pre-shared rig key (default: "
+                         "$BIO2HAPTIC_RIG_KEY; without either the page cannot stream)")
+    console.add_argument("--listen", default="127.0.0.1:8050", metavar="HOST:PORT", help="default 127.0.0.1:8050")
+    console.add_argument("--out", type=Path, default=Path("console_runs"), help="folder of recordings, renderings "
+                         "and diagnoses (default console_runs)")
+
+
+def _console(args: argparse.Namespace) -> None:
+    import os
+
+    from .console.security import parse_listen
+    from .rig import protocol
+
+    parse_listen(args.listen)
+    if args.rig is not None:
+        protocol.parse_url(args.rig)
+    key, problem = None, "no rig key: start the console with --key-file KEY or set BIO2HAPTIC_RIG_KEY"
+    if args.key_file is not None or os.environ.get("BIO2HAPTIC_RIG_KEY"):
+        key = _load_key(args)
+    from .console.server import serve
+
+    serve(args.listen, args.rig, key, args.out, key_problem=problem)
+
+
+COMMANDS["console"] = _console
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -12,7 +12,6 @@ so the kernel itself drops a flood sent to the rig's public port or from any oth
 
 from __future__ import annotations
 
-import os
 import socket
 import time
 
@@ -26,6 +25,7 @@ from ..actuator.plant import ActuatorModel
 from ..loop import Controller
 from . import protocol as p
 from .core import RigCore, RigCounters
+from .realtime import real_time_priority
 
 SESSION_BATCH = 64  # datagrams read per tick from the session's socket at most
 PUBLIC_BATCH = 64  # ... and from the public port while idle
@@ -205,7 +205,7 @@ class UdpRig:
         and :attr:`realtime` says whether it was.
         """
         if realtime:
-            self.realtime = _real_time_priority()
+            self.realtime = real_time_priority()
         period = self.rig.plant.dt_s
         start = self.started_at = time.perf_counter()
         deadline, previous = start, None
@@ -229,19 +229,6 @@ class UdpRig:
     def close(self) -> None:
         self._close()
         self.public.close()
-
-
-def _real_time_priority() -> bool:
-    """SCHED_FIFO at a middle priority for the calling thread, if the OS grants it.
-
-    The loop sleeps most of each period, and Linux keeps 5 % of the CPU for other work
-    whatever a real-time thread does, so this cannot lock the machine up.
-    """
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-    except (AttributeError, OSError):  # not Linux, or not permitted
-        return False
-    return True
 
 
 def timing_summary(periods_s) -> dict:

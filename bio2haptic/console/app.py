@@ -1,0 +1,50 @@
+"""The console's document: four tabs (library, case, live, recordings) wired together.
+
+One document per browser page; the stream runner is shared by all of them (one stream at
+a time). A page that is closed, or whose connection is lost, stops the stream it started.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from bokeh.models import TabPanel, Tabs
+
+from .case_view import CaseView
+from .library_view import LibraryView
+from .live_view import LiveView
+from .recordings_view import RecordingsView
+from .runner import StreamRunner
+
+
+@dataclass
+class Settings:
+    out_dir: Path  # recordings, renderings, diagnoses and uploaded cases go here
+    rig_url: str  # the rig the page offers (it can be edited there)
+    runner: StreamRunner
+
+
+def build(doc, settings: Settings) -> None:
+    runner = settings.runner
+    tabs = Tabs(name="tabs")
+
+    def open_case(case) -> None:
+        case_view.show(case)
+        tabs.active = 1
+
+    def streaming_started() -> None:
+        live_view.attach(runner.live)
+        tabs.active = 2
+
+    library = LibraryView(open_case, settings.out_dir / "cases")
+    case_view = CaseView(doc, settings.out_dir, runner, settings.rig_url, streaming_started)
+    recordings_view = RecordingsView(doc, settings.out_dir)
+    live_view = LiveView(doc, runner, recordings_view.refresh)
+    tabs.tabs = [TabPanel(child=library.layout, title="Library"), TabPanel(child=case_view.layout, title="Case"),
+                 TabPanel(child=live_view.layout, title="Live"),
+                 TabPanel(child=recordings_view.layout, title="Recordings")]
+    doc.add_root(tabs)
+    doc.title = "bio2haptic console"
+    session_id = doc.session_context.id if doc.session_context else ""
+    doc.on_session_destroyed(lambda context: runner.stop_if_owned_by(session_id))

@@ -1,0 +1,131 @@
+"""Library view: every case of the clinical-demo library, filtered by kind and tag.
+
+Cases carry no tag field; their tags are read off what the case file already says (kind,
+family, parameter sets, controller, scaling mode, interactive), so they cannot go stale.
+An uploaded case file is checked by the same ``load_case`` as the CLI's and kept in the
+console's folder only when it loads.
+"""
+
+from __future__ import annotations
+
+import base64
+import shutil
+import tempfile
+from html import escape
+from pathlib import Path
+
+from bokeh.layouts import column, row
+from bokeh.models import Button, ColumnDataSource, DataTable, Div, FileInput, Select, TableColumn, TextInput
+
+from .. import atomic
+from ..cases import KINDS, Case, check_library, load_case
+from ..cli import REPORTED_ERRORS, error_message
+from .background import error_html
+
+ALL = "(all)"
+
+
+def case_tags(case: Case) -> list[str]:
+    tags = [case.kind, f"family:{case.name.split('_')[0]}", f"controller:{case.controller}",
+            f"scaling:{case.scaling.get('mode', 'physical')}"]
+    if case.kind != "needle":
+        tags.append(case.infusion_parameters)
+    if case.kind != "infusion":
+        tags.append(case.needle_parameters)
+    if case.interactive:
+        tags.append("interactive")
+    return tags
+
+
+def load_library() -> list[Case]:
+    return [load_case(name) for name in check_library()]
+
+
+def load_upload(filename: str, content_base64: str, keep_dir: Path) -> Case:
+    """An uploaded case file: checked by ``load_case``, then kept as ``keep_dir/NAME.toml``.
+
+    A file with errors is refused with the CLI's message naming the uploaded file, and
+    nothing is kept.
+    """
+    name = Path(filename or "upload.toml").name
+    if not name.endswith(".toml"):
+        raise ValueError(f"the case file {name} must be a .toml file (see docs/rendering.md for the case format)")
+    with tempfile.TemporaryDirectory() as scratch:
+        path = Path(scratch) / name
+        path.write_bytes(base64.b64decode(content_base64))
+        try:
+            load_case(path)
+        except REPORTED_ERRORS as error:
+            raise ValueError(error_message(error).replace(f"{scratch}/", "")) from None  # the line, as uploaded
+        with atomic.outputs() as staging:
+            shutil.copyfile(path, staging.file(keep_dir / name))
+    return load_case(keep_dir / name)
+
+
+class LibraryView:
+    def __init__(self, open_case, upload_dir: Path):
+        self.open_case, self.upload_dir = open_case, upload_dir
+        self.cases = load_library()
+        tags = sorted({tag for case in self.cases for tag in case_tags(case)})
+        self.kind = Select(title="kind", value=ALL, options=[ALL, *KINDS], width=160)
+        self.tag = Select(title="tag", value=ALL, options=[ALL, *tags], width=220)
+        self.search = TextInput(title="search title and context", width=260)
+        self.source = ColumnDataSource(dict(name=[], kind=[], title=[], tags=[]))
+        self.table = DataTable(source=self.source, width=1100, height=330, index_position=None, columns=[
+            TableColumn(field="name", title="case", width=170), TableColumn(field="kind", title="kind", width=80),
+            TableColumn(field="title", title="title", width=470), TableColumn(field="tags", title="tags", width=380)])
+        self.details = Div(width=1100, text="<i>select a case to see its context and sources</i>")
+        self.open_button = Button(label="Open case", button_type="primary", width=160, disabled=True)
+        self.upload = FileInput(accept=".toml", title="or upload a case file (.toml)")
+        self.message = Div(width=1100, text="")
+        for widget in (self.kind, self.tag, self.search):
+            widget.on_change("value", lambda attr, old, new: self.refresh())
+        self.source.selected.on_change("indices", lambda attr, old, new: self.show_selected())
+        self.open_button.on_click(self.open_selected)
+        self.upload.on_change("value", lambda attr, old, new: self.uploaded())
+        self.refresh()
+        self.layout = column(Div(text="<h2>Case library</h2>"), row(self.kind, self.tag, self.search), self.table,
+                             self.details, row(self.open_button, self.upload), self.message)
+
+    def visible(self) -> list[Case]:
+        words = self.search.value.strip().lower()
+        return [case for case in self.cases
+                if (self.kind.value == ALL or case.kind == self.kind.value)
+                and (self.tag.value == ALL or self.tag.value in case_tags(case))
+                and (not words or words in f"{case.name} {case.title} {case.context}".lower())]
+
+    def refresh(self) -> None:
+        self.shown = self.visible()
+        self.source.data = dict(name=[c.name for c in self.shown], kind=[c.kind for c in self.shown],
+                                title=[c.title for c in self.shown],
+                                tags=[", ".join(case_tags(c)) for c in self.shown])
+        self.source.selected.indices = []
+        self.show_selected()
+
+    def selected(self) -> Case | None:
+        indices = self.source.selected.indices
+        return self.shown[indices[0]] if indices and indices[0] < len(self.shown) else None
+
+    def show_selected(self) -> None:
+        case = self.selected()
+        self.open_button.disabled = case is None
+        if case is None:
+            self.details.text = f"<i>{len(self.shown)} of {len(self.cases)} cases shown; select one</i>"
+            return
+        sources = "".join(f"<li>{escape(source)}</li>" for source in case.sources)
+        self.details.text = (f"<h3>{escape(case.title)}</h3><p>{escape(case.context)}</p>"
+                             f"<b>sources</b><ul>{sources}</ul><b>tags</b> {escape(', '.join(case_tags(case)))}")
+
+    def open_selected(self) -> None:
+        case = self.selected()
+        if case is not None:
+            self.open_case(case)
+
+    def uploaded(self) -> None:
+        try:
+            case = load_upload(self.upload.filename, self.upload.value, self.upload_dir)
+        except REPORTED_ERRORS as error:
+            self.message.text = error_html(error_message(error))
+            return
+        self.message.text = f"uploaded case {escape(case.name)}: {escape(case.title)}"
+        self.open_case(case)

@@ -1,0 +1,90 @@
+"""Headless Chromium (the system's package) driven by Selenium, for the console's page tests.
+
+Bokeh draws its widgets inside shadow roots, so elements are found by a small script that
+walks them; the clicks and key presses themselves are Selenium's, as a user's would be.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+CHROMIUM = next((path for path in map(shutil.which, ("chromium", "chromium-browser")) if path), None)
+CHROMEDRIVER = shutil.which("chromedriver")
+
+WALK = """
+function* walk(root) {
+  for (const el of root.querySelectorAll('*')) { yield el; if (el.shadowRoot) yield* walk(el.shadowRoot); }
+}
+"""
+FIND = WALK + """
+const [selector, text] = arguments;
+for (const el of walk(document)) {
+  if (el.matches(selector) && (text === null || el.textContent.trim() === text)) return el;
+}
+return null;
+"""
+TEXT = WALK + """
+const parts = [];
+for (const el of walk(document)) {
+  if (el.shadowRoot) for (const node of el.shadowRoot.childNodes)
+    if (!['STYLE', 'LINK', 'SCRIPT'].includes(node.nodeName)) parts.push(node.textContent || '');
+}
+return parts.join(' ');
+"""
+
+
+def chromium():
+    """A headless Chromium, or a skip saying what is missing."""
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install '.[test]')")
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        pytest.skip("headless Chromium is not installed (apt-get install chromium chromium-driver)")
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1200,1100"):
+        options.add_argument(argument)
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+
+
+class Page:
+    def __init__(self, driver, timeout_s: float = 60.0):
+        self.driver, self.timeout_s = driver, timeout_s
+
+    def find(self, selector: str, text: str | None = None):
+        return self.driver.execute_script(FIND, selector, text)
+
+    def text(self) -> str:
+        return self.driver.execute_script(TEXT)
+
+    def wait(self, condition, what: str, timeout_s: float | None = None):
+        deadline = time.monotonic() + (timeout_s or self.timeout_s)
+        while time.monotonic() < deadline:
+            value = condition()
+            if value:
+                return value
+            time.sleep(0.1)
+        raise AssertionError(f"timed out waiting for {what}; the page says: {self.text()[-1500:]}")
+
+    def wait_text(self, fragment: str, timeout_s: float | None = None) -> str:
+        return self.wait(lambda: fragment in self.text() and self.text(), repr(fragment), timeout_s)
+
+    def click(self, selector: str, text: str | None = None) -> None:
+        element = self.wait(lambda: self.find(selector, text), f"{selector} {text!r}")
+        element.click()
+
+    def source_length(self, name: str) -> int:
+        return self.driver.execute_script(
+            "const m = Bokeh.documents[0].get_model_by_name(arguments[0]); return m ? m.get_length() || 0 : 0;", name)
+
+    def screenshot(self, path) -> float:
+        """Save a screenshot; returns its pixel variance (0 for a blank page)."""
+        from matplotlib.image import imread
+
+        self.driver.save_screenshot(str(path))
+        return float(np.var(imread(path)[..., :3]))
