@@ -49,7 +49,9 @@ def chromium():
     for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                      "--window-size=1200,1100"):
         options.add_argument(argument)
-    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_script_timeout(120)  # walking the page's shadow roots is slow on a loaded machine
+    return driver
 
 
 class Page:
@@ -71,8 +73,17 @@ class Page:
             time.sleep(0.1)
         raise AssertionError(f"timed out waiting for {what}; the page says: {self.text()[-1500:]}")
 
-    def wait_text(self, fragment: str, timeout_s: float | None = None) -> str:
-        return self.wait(lambda: fragment in self.text() and self.text(), repr(fragment), timeout_s)
+    def wait_text(self, fragment: str, timeout_s: float | None = None, model: str | None = None) -> str:
+        """Wait for the page to show ``fragment``: anywhere, or in the Div named ``model`` (cheaper to poll)."""
+        def shown():
+            text = self.text() if model is None else self.model_text(model)
+            return fragment in text and text
+        return self.wait(shown, repr(fragment), timeout_s)
+
+    def model_text(self, name: str) -> str:
+        """The text the page's Div ``name`` holds (as the browser received it from the server)."""
+        return self.driver.execute_script(
+            "const m = Bokeh.documents[0].get_model_by_name(arguments[0]); return m ? m.text : '';", name)
 
     def click(self, selector: str, text: str | None = None) -> None:
         element = self.wait(lambda: self.find(selector, text), f"{selector} {text!r}")

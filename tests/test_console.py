@@ -76,11 +76,15 @@ def ended(process, how=signal.SIGINT) -> str:
 
 @pytest.fixture(scope="module")
 def rig(key, tmp_path_factory):
-    """rig-sim in its own process, real-time scheduled where permitted, as on the bench."""
-    port = free_port()
-    process = started(["rig-sim", "--key-file", str(key), "--listen", f"127.0.0.1:{port}"],
-                      tmp_path_factory.mktemp("rig"), "rig-sim listening")
-    yield f"udp://127.0.0.1:{port}"
+    """The simulated rig in its own process (console_rig.py: a watchdog long enough for a loaded machine)."""
+    folder = tmp_path_factory.mktemp("rig")
+    errors = open(folder / "rig.stderr", "w+")
+    process = subprocess.Popen([sys.executable, str(ROOT / "tests" / "console_rig.py"), str(key)], text=True,
+                               env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=errors)
+    process.errors = errors
+    line = process.stdout.readline()
+    assert line.startswith("rig listening on "), Path(errors.name).read_text()
+    yield line.split()[-1]
     ended(process)
 
 
@@ -116,6 +120,41 @@ def summary_of(runs: Path, case: str, count: int = 1, timeout_s: float = 30.0) -
     return summary.with_suffix(".csv"), json.loads(summary.read_text())
 
 
+def stream_and_stop(page, runs: Path, tmp_path: Path) -> tuple[Path, dict]:
+    """Stream the open case (needle_slow), watch the live plot grow, press STOP; the recording and summary.
+
+    A machine too loaded to send in time trips the rig's watchdog (the page then says so):
+    that stream is not the one this test is about, and another is started.
+    """
+    from selenium.common.exceptions import ElementClickInterceptedException, ElementNotInteractableException
+
+    for attempt in range(1, STREAM_ATTEMPTS + 1):
+        page.click(".bk-tab", "Case")
+        page.click("button", "Stream to the rig")
+        clicked = time.monotonic()
+        page.wait(lambda: re.search("running <b>yes|stream ended", page.model_text("live-status")),
+                  "the rig to run the stream")
+        print("running after", time.monotonic() - clicked)
+        first = page.wait(lambda: page.source_length("live-telemetry"), "the live plot's first points")
+        page.wait(lambda: page.source_length("live-telemetry") > first + 50
+                  or "stream ended" in page.model_text("live-status"), "the live plot to update")
+        print("plot updated after", time.monotonic() - clicked)
+        assert page.screenshot(tmp_path / "live.png") > MIN_VARIANCE
+        print("screenshot after", time.monotonic() - clicked)
+        try:
+            page.click("button", "STOP")
+        except (ElementClickInterceptedException, ElementNotInteractableException):  # the stream had already ended
+            pass
+        print("STOP after", time.monotonic() - clicked)
+        page.wait_text("stream ended", model="live-status")
+        recording, summary = summary_of(runs, "needle_slow", attempt)
+        if summary["rig_reason"] != p.REASON_WATCHDOG:
+            return recording, summary
+        page.wait_text("reason watchdog", model="live-status")
+        print(f"attempt {attempt}: the rig's watchdog ended the stream before STOP (a loaded machine); again")
+    raise AssertionError(f"the rig's watchdog ended all {STREAM_ATTEMPTS} streams before STOP: too loaded to stream")
+
+
 def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     runs = console[1]
     page.wait_text("Case library")
@@ -129,23 +168,10 @@ def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     assert re.search(r"needle_brain\.\w+_N_m\S*\s*N m", page.text())  # parameters with their units
     assert page.screenshot(tmp_path / "case.png") > MIN_VARIANCE
 
-    for attempt in range(STREAM_ATTEMPTS):
-        page.click(".bk-tab", "Case")
-        page.click("button", "Stream to the rig")
-        page.wait_text("running yes")  # the rig's own STATUS
-        first = page.wait(lambda: page.source_length("live-telemetry"), "the live plot's first points")
-        page.wait(lambda: page.source_length("live-telemetry") > first + 50, "the live plot to update")
-        assert page.screenshot(tmp_path / "live.png") > MIN_VARIANCE
-        page.click("button", "STOP")
-        page.wait_text("stream ended")
-        recording, summary = summary_of(runs, "needle_slow", attempt + 1)
-        if summary["rig_reason"] != p.REASON_WATCHDOG:
-            break
-        # a machine too loaded to send in time trips the rig's watchdog before STOP; the page says so
-        page.wait_text("reason watchdog")
-        print(f"attempt {attempt + 1}: the rig's watchdog ended the stream before STOP; again")
-    page.wait_text("stream ended (stopped)")
-    page.wait_text("armed no, running no, reason stopped")  # the rig's last STATUS: STOP, not the watchdog
+    recording, summary = stream_and_stop(page, runs, tmp_path)
+    page.wait_text("stream ended</b> (stopped)", model="live-status")
+    # the rig's last STATUS: stopped by STOP, not by the watchdog
+    page.wait_text("armed <b>no</b>, running <b>no</b>, reason stopped", model="live-status")
     table = pd.read_csv(recording)
     assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
     assert summary["samples_received"] == len(table) < 50_000 // 2
@@ -154,7 +180,7 @@ def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     page.click(".bk-tab", "Recordings")
     page.click(".slick-cell", recording.name)
     page.click("button", "Diagnose")
-    page.wait_text("Diagnosis: verdict", timeout_s=180.0)
+    page.wait_text("Diagnosis: verdict", timeout_s=180.0, model="diagnosis")
     assert (runs / f"diagnose_{recording.stem}.json").exists() and (runs / f"diagnose_{recording.stem}.png").exists()
     assert page.screenshot(tmp_path / "diagnosis.png") > MIN_VARIANCE
 
@@ -186,7 +212,7 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
         field.clear()
         field.send_keys(url + "\n")
         page.click("button", "Stream to the rig")
-        message = page.wait_text("no answer from the rig", timeout_s=30.0)
+        message = page.wait_text("no answer from the rig", timeout_s=30.0, model="live-status")
     line = re.search(r"error: (rig at \S+: no answer from the rig[^\n]*?key\?\))", message).group(1)
     assert url in line and "within 1 s" in line
 
@@ -195,15 +221,19 @@ def test_closing_the_page_stops_its_stream(console, tmp_path):
     driver = chromium()
     try:
         other = Page(driver)
-        driver.get(console[0])
-        other.click(".slick-cell", "needle_paper_profile")
-        other.click("button", "Open case")
-        other.wait_text("Perceptual report")
-        other.click("button", "Stream to the rig")
-        other.wait_text("running yes")
-        driver.get("about:blank")  # the page goes away; its session is dropped
-        closed = time.monotonic()
-        _, summary = summary_of(console[1], "needle_paper_profile")
+        for attempt in range(1, STREAM_ATTEMPTS + 1):
+            driver.get(console[0])
+            other.click(".slick-cell", "needle_paper_profile")
+            other.click("button", "Open case")
+            other.wait_text("Perceptual report")
+            other.click("button", "Stream to the rig")
+            other.wait(lambda: re.search("running <b>yes|stream ended", other.model_text("live-status")),
+                       "the rig to run the stream")
+            driver.get("about:blank")  # the page goes away; its session is dropped
+            closed = time.monotonic()
+            _, summary = summary_of(console[1], "needle_paper_profile", attempt)
+            if summary["rig_reason"] != p.REASON_WATCHDOG:
+                break
         print(f"stream stopped {time.monotonic() - closed:.2f} s after the page closed")
     finally:
         driver.quit()

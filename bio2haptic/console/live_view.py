@@ -16,7 +16,8 @@ from bokeh.plotting import figure
 
 from ..rig import protocol as p
 
-REFRESH_MS = 50  # 20 Hz
+REFRESH_MS = 50  # 20 Hz for the plots
+TEXT_EVERY = 5  # the status text at 4 Hz: a changed Div costs the browser a layout pass
 WINDOW_POINTS = 1000  # 10 s of the decimated telemetry (100 points/s) on screen
 PERIOD_S = 1e-3
 
@@ -42,8 +43,10 @@ class LiveView:
                                   name="stop", stylesheets=[":host { --font-size: 28px; } .bk-btn { font-size: 28px; "
                                                             "font-weight: bold; }"])
         self.stop_button.on_click(self.stop)
-        self.status = Div(width=760, name="live-status", text="<i>no stream yet: open a case and press Stream</i>")
-        self.state = Div(width=760, name="live-tissue")
+        self.status = Div(width=760, height=110, name="live-status",  # fixed size: no re-layout on each change
+                          text="<i>no stream yet: open a case and press Stream</i>")
+        self.state = Div(width=760, height=24, name="live-tissue")
+        self.ticks = 0
         self.layout = column(Div(text="<h2>Live</h2>"), row(self.stop_button, column(self.status, self.state)),
                              self.torque, row(self.duty, self.tissue))
         doc.add_periodic_callback(self.refresh, REFRESH_MS)
@@ -74,7 +77,12 @@ class LiveView:
                                     T_Nmm=[s[2] for s in new], alpha=[s[3] for s in new],
                                     tissue=[float(signal[min(s[0], signal.size - 1)]) for s in new]),
                                rollover=WINDOW_POINTS)
-        self.status.text = self._status_html(live)
+        self.ticks += 1
+        if self.ticks % TEXT_EVERY and not live.done:
+            return
+        status = self._status_html(live)
+        if status != self.status.text:
+            self.status.text = status
         if live.samples:
             sample = min(live.samples[-1][0], live.reference.phase.size - 1)
             self.state.text = (f"tissue: <b>{escape(str(live.reference.phase[sample]))}</b>, "

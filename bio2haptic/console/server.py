@@ -1,9 +1,9 @@
 """Serve the console with a Bokeh server: loopback by default, a token for any other address.
 
-Page-close detection is tuned short: a session whose page went away is dropped after
-0.1 s without a connection (checked every 0.1 s), and a connection that stops answering
-the websocket's pings (every 10 s) is closed 10 s later; dropping the session stops its
-stream (``app.build``). Bokeh rebuilds a session whose page connects after that window.
+Page-close detection is tuned short: a session whose page went away (its websocket
+closed) is dropped after 0.1 s without a connection, checked every 0.1 s, and dropping
+the session stops its stream (``app.build``). Bokeh rebuilds a session whose page
+connects after that window.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from .app import Settings, build
 from .runner import StreamRunner
 
 UNUSED_SESSION_MS = 100
-PING_INTERVAL_S = PING_TIMEOUT_S = 10.0  # tornado caps the timeout at the interval; a loaded machine is slow to answer
 
 
 def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_problem: str = ""):
@@ -35,8 +34,7 @@ def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key
     settings = Settings(out_dir, rig_url or "", StreamRunner(key, key_problem))
     options = dict(port=port, address=host, sign_sessions=True, secret_key=secrets.token_urlsafe(32),
                    check_unused_sessions_milliseconds=UNUSED_SESSION_MS,
-                   unused_session_lifetime_milliseconds=UNUSED_SESSION_MS,
-                   websocket_ping_interval=PING_INTERVAL_S, websocket_ping_timeout=PING_TIMEOUT_S)
+                   unused_session_lifetime_milliseconds=UNUSED_SESSION_MS)
     shown_host = f"[{host}]" if ":" in host else host
     if loopback:
         options["allow_websocket_origin"] = [f"{shown_host}:{port}", f"localhost:{port}", f"127.0.0.1:{port}"]

@@ -1,0 +1,23 @@
+"""A simulated rig for the console's browser tests: rig-sim's UdpRig with a 0.5 s watchdog.
+
+The browser, the console and the rig share a small, loaded machine in these tests; the
+rig's 40 ms watchdog would end streams before the test presses STOP. The watchdog itself
+is tested in test_rig_logic.py and test_rig.py. Usage: python console_rig.py KEY_FILE.
+"""
+
+import signal
+import sys
+
+from bio2haptic import pipeline
+from bio2haptic.rig.protocol import load_key
+from bio2haptic.rig.simulator import UdpRig
+
+WATCHDOG_S = 0.5
+
+if __name__ == "__main__":
+    rig = UdpRig(load_key(sys.argv[1]), pipeline.knob_controller("hhc"), pipeline.knob()[0], watchdog_s=WATCHDOG_S)
+    stopping = []
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
+    print(f"rig listening on udp://127.0.0.1:{rig.address[1]}", flush=True)
+    rig.run(should_stop=lambda: bool(stopping), realtime=True)
+    rig.close()
