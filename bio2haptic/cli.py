@@ -601,8 +601,13 @@ def _add_console(commands) -> None:
 def _console(args: argparse.Namespace) -> None:
     import os
 
-    from .console.security import parse_listen
     from .rig import protocol
+
+    try:
+        import bokeh  # noqa: F401  (an optional dependency)
+    except ImportError:
+        raise ValueError("the console needs Bokeh: pip install 'bio2haptic[console]'") from None
+    from .console.security import parse_listen
 
     parse_listen(args.listen)
     if args.rig is not None:

@@ -126,6 +126,8 @@ def test_a_watched_stream_reports_its_telemetry_and_stops_on_its_event(rig, tmp_
     while rig.core.armed and time.perf_counter() < deadline:
         time.sleep(0.02)
     assert not rig.core.armed and rig.core.reason in (p.REASON_STOPPED, p.REASON_WATCHDOG)
+    if rig.core.reason == p.REASON_STOPPED:  # the rig's answer to STOP was waited for, so the caller can show it
+        assert not sessions[0].status.armed and result.rig_reason == p.REASON_STOPPED
 
 
 def test_recording_as_tdms_for_labview(rig, tmp_path):

@@ -88,6 +88,17 @@ class Recorder:
             self.file.close()
 
 
+def _last_status(session: HostSession, link: socket.socket, started: float, wait_s: float = 0.2) -> None:
+    """After STOP, take the rig's answers for up to ``wait_s`` until its STATUS says it disarmed."""
+    deadline = time.perf_counter() + wait_s
+    while time.perf_counter() < deadline and (session.status is None or session.status.armed):
+        try:
+            datagram, _ = link.recvfrom(p.MAX_DATAGRAM + 1)
+        except (socket.timeout, ConnectionRefusedError):
+            continue
+        session.receive(datagram, time.perf_counter() - started)
+
+
 def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float = 0.03, period_s: float = 1e-3,
            progress=True, answer_timeout_s: float = 1.0, on_telemetry=None, on_session=None,
            stop_event=None) -> StreamResult:
@@ -131,6 +142,8 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
         while not session.done:
             if stop_event is not None and stop_event.is_set():
                 stopped_by_user = True
+                send(session.stop())
+                _last_status(session, link, started)  # so the caller can show the rig's state after STOP
                 break
             send(session.poll(time.perf_counter() - started))
             try:
