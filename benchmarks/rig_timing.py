@@ -11,6 +11,10 @@
    ``--flood-s`` while a host process streams; completion, watchdog trips and the loop's
    period p99 with the flood, beside the run without it.
 4. The exported C HHC step's time per call.
+5. With ``--console CASE`` (needs Chromium and Selenium, as the console's tests do): the
+   case streamed by ``bio2haptic stream`` and then by ``bio2haptic console`` with a
+   headless Chromium page on its live view; for each, the rig loop's deadline misses,
+   the samples played held because their reference came late, and how the stream ended.
 
 ``--hogs N`` runs N busy processes (one per core for a loaded machine) during 1-3. The rig's
 loop asks for real-time scheduling (SCHED_FIFO, granted to root), as a cRIO's timed loop
@@ -24,6 +28,7 @@ import argparse
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -32,10 +37,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from bio2haptic import pipeline
 from bio2haptic.control.export_c import export_c
 from bio2haptic.loop import make_controller
+from bio2haptic.rig import protocol as p
 from bio2haptic.rig.simulator import UdpRig, timing_summary
 
 KEY = b"benchmark-key-0123456789"
@@ -59,6 +66,7 @@ int main(void) {
 HOST = """
 import socket, sys, time
 import numpy as np
+import pandas as pd
 from bio2haptic.rig.host import HostSession
 port, seconds, key = int(sys.argv[1]), float(sys.argv[2]), bytes.fromhex(sys.argv[3])
 t = np.arange(0.0, seconds, 1e-3)
@@ -164,12 +172,71 @@ def flood(rig: UdpRig, seconds: float) -> None:
           f"misses {rig.counters.deadline_misses - misses} of {summary['ticks']}   goal: >= 99 % recorded, no trip")
 
 
+def stream_outcome(rig: UdpRig, run, recording) -> str:
+    """Run one stream (``run()`` returns when it ended); the rig's misses and the recording's held samples."""
+    since, misses = len(rig.counters.periods_s), rig.counters.deadline_misses
+    run()
+    summary = period_summary(rig, since)
+    flags = pd.read_csv(recording())["flags"].to_numpy()
+    return (f"{flags.size} samples recorded, {int(((flags & p.FLAG_HELD) > 0).sum())} played held (reference "
+            f"late), watchdog {'tripped' if (flags & p.FLAG_WATCHDOG).any() else 'not tripped'}; rig loop deadline "
+            f"misses {rig.counters.deadline_misses - misses} of {summary['ticks']}, "
+            f"jitter p99 {summary['jitter_p99_ms']:.4f} ms")
+
+
+def console_comparison(rig: UdpRig, case: str) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from console_browser import CHROMEDRIVER, CHROMIUM, Page, chromium
+
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        print("5. console: skipped, headless Chromium is not installed")
+        return
+    url, command = f"udp://127.0.0.1:{rig.address[1]}", [sys.executable, "-m", "bio2haptic"]
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        key = folder / "key"
+        key.write_bytes(KEY)
+        key.chmod(0o600)
+        record = folder / "cli.csv"
+        plain = stream_outcome(rig, lambda: subprocess.run(
+            [*command, "stream", case, "--rig", url, "--key-file", str(key), "--record", str(record)],
+            capture_output=True, check=False), lambda: record)
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        server = subprocess.Popen([*command, "console", "--rig", url, "--key-file", str(key), "--listen",
+                                   f"127.0.0.1:{port}", "--out", str(folder / "runs")], stdout=subprocess.PIPE,
+                                  stderr=subprocess.DEVNULL, text=True)
+        server.stdout.readline()
+        driver = chromium()
+        page = Page(driver, timeout_s=120.0)
+        driver.get(f"http://127.0.0.1:{port}/")
+        page.click(".slick-cell", case)
+        page.click("button", "Open case")
+        page.wait_text("Perceptual report")
+
+        def through_the_page():
+            page.click("button", "Stream to the rig")
+            page.wait_text("stream ended", timeout_s=600.0, model="live-status")
+
+        try:
+            console = stream_outcome(rig, through_the_page, lambda: next((folder / "runs").glob(f"{case}_*.csv")))
+        finally:
+            driver.quit()
+            server.terminate()
+            server.wait(timeout=30)
+    print(f"5. {case} streamed over loopback (load average {os.getloadavg()[0]:.1f}):")
+    print(f"   bio2haptic stream:                           {plain}")
+    print(f"   bio2haptic console, live page open in Chromium: {console}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--kills", type=int, default=100)
     parser.add_argument("--flood-s", type=float, default=10.0)
     parser.add_argument("--hogs", type=int, default=0)
+    parser.add_argument("--console", metavar="CASE", help="only section 5: CASE streamed with and without the console")
     parser.add_argument("--no-realtime", dest="realtime", action="store_false",
                         help="leave the rig's loop at normal priority (default: SCHED_FIFO when permitted)")
     options = parser.parse_args()
@@ -182,6 +249,14 @@ def main() -> None:
     time.sleep(0.2)
     print(f"rig-sim in this process, hosts in their own; {options.hogs} busy processes on {os.cpu_count()} cores; "
           f"load average {os.getloadavg()[0]:.1f}; rig loop at real-time priority: {'yes' if rig.realtime else 'no'}")
+    if options.console:
+        try:
+            console_comparison(rig, options.console)
+        finally:
+            done.set()
+            worker.join()
+            rig.close()
+        return
     try:
         jitter(rig, options.seconds)
         watchdog(rig, options.kills, np.random.default_rng(0))

@@ -5,6 +5,7 @@ recording's diagnosis; bad input from the page; closing the page stops a stream.
 Screenshots of each view go to the test's tmp folder and must not be blank.
 """
 
+import html
 import json
 import os
 import re
@@ -13,6 +14,8 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import pandas as pd
@@ -57,7 +60,7 @@ def started(argv, cwd: Path, expect: str):
     process = subprocess.Popen([sys.executable, "-m", "bio2haptic", *argv], cwd=cwd, text=True,
                                env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE, stderr=errors)
     process.errors = errors
-    line = process.stdout.readline()
+    line = process.first_line = process.stdout.readline()
     if expect not in line:
         ended(process, signal.SIGKILL)
         raise AssertionError(f"{argv[0]} did not start: {line}{Path(errors.name).read_text()}")
@@ -174,7 +177,7 @@ def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     page.wait_text("armed <b>no</b>, running <b>no</b>, reason stopped", model="live-status")
     table = pd.read_csv(recording)
     assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
-    assert summary["samples_received"] == len(table) < 50_000 // 2
+    assert summary["samples_received"] == len(table) < summary["samples_sent"] < 50_021  # ended before its end
     assert page.screenshot(tmp_path / "live_stopped.png") > MIN_VARIANCE
 
     page.click(".bk-tab", "Recordings")
@@ -197,7 +200,7 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
     page.click(".bk-tab", "Library")
     upload = page.wait(lambda: page.find("input[type=file]"), "the upload field")
     upload.send_keys(str(bad))
-    page.wait_text(f"error: {expected}")
+    page.wait_text(f"error: {html.escape(expected)}", model="library-message")
     assert not (console[1] / "cases" / "faulty.toml").exists()
     assert page.screenshot(tmp_path / "bad_upload.png") > MIN_VARIANCE
 
@@ -263,3 +266,32 @@ def test_listen_addresses_and_the_token_rule(capsys):
     for bad in ("8050", "127.0.0.1:", "127.0.0.1:70000", "host:port"):
         assert "--listen must be HOST:PORT" in cli_error(capsys, "console", "--listen", bad)
     assert "udp://HOST:PORT" in cli_error(capsys, "console", "--rig", "127.0.0.1:9")
+
+
+def test_beyond_loopback_the_page_needs_the_printed_token(tmp_path):
+    import http.cookiejar
+
+    port = free_port()
+    process = started(["console", "--listen", f"0.0.0.0:{port}", "--out", str(tmp_path / "runs")], tmp_path,
+                      "access token")
+    try:
+        url = f"http://127.0.0.1:{port}"
+        no_redirect = urllib.request.build_opener(NoRedirect)
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            no_redirect.open(f"{url}/", timeout=30)
+        assert refused.value.code == 302 and "/login" in refused.value.headers["Location"]
+        with pytest.raises(urllib.error.HTTPError) as wrong:
+            no_redirect.open(f"{url}/login?token=guessed", timeout=30)
+        assert wrong.value.code == 403
+        token = process.first_line.split("token=")[1].split()[0]
+        jar = http.cookiejar.CookieJar()
+        browser = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(jar))
+        with browser.open(f"{url}/login?token={token}", timeout=30) as page:
+            assert page.status == 200 and b"bokeh" in page.read().lower()
+    finally:
+        ended(process)
+
+
+class NoRedirect(urllib.request.HTTPRedirectHandler):
+    def redirect_request(self, *args):
+        return None

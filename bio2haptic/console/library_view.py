@@ -14,6 +14,7 @@ import tempfile
 from html import escape
 from pathlib import Path
 
+from bokeh.core.property.descriptors import UnsetValueError
 from bokeh.layouts import column, row
 from bokeh.models import Button, ColumnDataSource, DataTable, Div, FileInput, Select, TableColumn, TextInput
 
@@ -77,12 +78,14 @@ class LibraryView:
         self.details = Div(width=1100, text="<i>select a case to see its context and sources</i>")
         self.open_button = Button(label="Open case", button_type="primary", width=160, disabled=True)
         self.upload = FileInput(accept=".toml", title="or upload a case file (.toml)")
-        self.message = Div(width=1100, text="")
+        self.message = Div(width=1100, text="", name="library-message")
         for widget in (self.kind, self.tag, self.search):
             widget.on_change("value", lambda attr, old, new: self.refresh())
         self.source.selected.on_change("indices", lambda attr, old, new: self.show_selected())
         self.open_button.on_click(self.open_selected)
-        self.upload.on_change("value", lambda attr, old, new: self.uploaded())
+        self.last_upload = None
+        for name in ("value", "filename"):
+            self.upload.on_change(name, lambda attr, old, new: self.uploaded())
         self.refresh()
         self.layout = column(Div(text="<h2>Case library</h2>"), row(self.kind, self.tag, self.search), self.table,
                              self.details, row(self.open_button, self.upload), self.message)
@@ -122,8 +125,15 @@ class LibraryView:
             self.open_case(case)
 
     def uploaded(self) -> None:
+        try:  # the browser sets value, then filename: act once both are there, once per upload
+            upload = (self.upload.filename, self.upload.value)
+        except UnsetValueError:
+            return
+        if upload == self.last_upload:
+            return
+        self.last_upload = upload
         try:
-            case = load_upload(self.upload.filename, self.upload.value, self.upload_dir)
+            case = load_upload(*upload, self.upload_dir)
         except REPORTED_ERRORS as error:
             self.message.text = error_html(error_message(error))
             return

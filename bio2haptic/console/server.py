@@ -9,6 +9,7 @@ connects after that window.
 from __future__ import annotations
 
 import secrets
+import signal
 from functools import partial
 from pathlib import Path
 
@@ -58,11 +59,15 @@ def serve(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_probl
     server, url, notice, settings = make_server(listen, rig_url, key, out_dir, key_problem)
     server.start()
     print(f"bio2haptic console on {url} ({notice}); recordings in {out_dir}; Ctrl-C stops", flush=True)
+
+    loop = server.io_loop.asyncio_loop
+    for number in (signal.SIGINT, signal.SIGTERM):  # handled by the event loop: it then ends cleanly
+        loop.add_signal_handler(number, server.io_loop.stop)
     try:
         server.io_loop.start()
-    except KeyboardInterrupt:
-        pass
     finally:
+        for number in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(number)
         settings.runner.stop()
         if settings.runner.thread is not None:
             settings.runner.thread.join(timeout=2.0)
