@@ -34,7 +34,7 @@ from console_browser import Page, chromium
 KEY = b"console-test-key-0123456789abcdef"
 ROOT = Path(__file__).resolve().parents[1]
 MIN_VARIANCE = 1e-3  # a blank (one-colour) screenshot has 0
-STREAM_ATTEMPTS = 3  # streams tried before STOP: a loaded machine may trip the rig's watchdog first
+STREAM_ATTEMPTS = 3  # streams tried: on a loaded machine one may end before the test presses STOP
 
 
 def free_port() -> int:
@@ -126,36 +126,32 @@ def summary_of(runs: Path, case: str, count: int = 1, timeout_s: float = 30.0) -
 def stream_and_stop(page, runs: Path, tmp_path: Path) -> tuple[Path, dict]:
     """Stream the open case (needle_slow), watch the live plot grow, press STOP; the recording and summary.
 
-    A machine too loaded to send in time trips the rig's watchdog (the page then says so):
-    that stream is not the one this test is about, and another is started.
+    On a loaded machine the browser can be slow enough that the 50 s stream ends before the
+    test presses STOP (the page then says how it ended): another stream is started.
     """
     from selenium.common.exceptions import ElementClickInterceptedException, ElementNotInteractableException
 
     for attempt in range(1, STREAM_ATTEMPTS + 1):
         page.click(".bk-tab", "Case")
         page.click("button", "Stream to the rig")
-        clicked = time.monotonic()
         page.wait(lambda: re.search("running <b>yes|stream ended", page.model_text("live-status")),
                   "the rig to run the stream")
-        print("running after", time.monotonic() - clicked)
         first = page.wait(lambda: page.source_length("live-telemetry"), "the live plot's first points")
         page.wait(lambda: page.source_length("live-telemetry") > first + 50
                   or "stream ended" in page.model_text("live-status"), "the live plot to update")
-        print("plot updated after", time.monotonic() - clicked)
         assert page.screenshot(tmp_path / "live.png") > MIN_VARIANCE
-        print("screenshot after", time.monotonic() - clicked)
         try:
             page.click("button", "STOP")
         except (ElementClickInterceptedException, ElementNotInteractableException):  # the stream had already ended
             pass
-        print("STOP after", time.monotonic() - clicked)
         page.wait_text("stream ended", model="live-status")
         recording, summary = summary_of(runs, "needle_slow", attempt)
-        if summary["rig_reason"] != p.REASON_WATCHDOG:
+        if summary["rig_reason"] not in (p.REASON_WATCHDOG, p.REASON_END):
             return recording, summary
-        page.wait_text("reason watchdog", model="live-status")
-        print(f"attempt {attempt}: the rig's watchdog ended the stream before STOP (a loaded machine); again")
-    raise AssertionError(f"the rig's watchdog ended all {STREAM_ATTEMPTS} streams before STOP: too loaded to stream")
+        reason = p.REASONS[summary["rig_reason"]]
+        page.wait_text(f"reason {reason}", model="live-status")  # the page says how it ended
+        print(f"attempt {attempt}: the stream ended ({reason}) before the test pressed STOP (a loaded machine)")
+    raise AssertionError(f"all {STREAM_ATTEMPTS} streams ended before STOP was pressed: too loaded to test STOP")
 
 
 def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
