@@ -207,7 +207,9 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
         page.click("button", "Open case")
         page.wait_text("Fast insertion")
         page.wait_text("Perceptual report")
+        page.click(".bk-tab", "Case")
         field = page.find("input[placeholder=\"udp://HOST:PORT\"]")  # the rig address
+        page.wait(field.is_displayed, "the case view")
         field.clear()
         field.send_keys(url + "\n")
         page.click("button", "Stream to the rig")
