@@ -15,6 +15,10 @@
    datagram, garbage), each call timed with CLOCK_MONOTONIC; and the exported HHC step alone.
 5. Each engine's receive and tick as rig-sim calls them (the C one through ctypes), on a
    virtual clock: what the engine costs the simulated rig, beside what it costs on a target.
+6. With ``--console CASE`` (only this; needs Chromium and Selenium, as the console's tests
+   do): the case streamed by ``bio2haptic stream`` and then by ``bio2haptic console`` with a
+   headless Chromium page on its live view; for each, the rig loop's deadline misses, the
+   samples played held because their reference came late, and how the stream ended.
 
 1-3 run for each ``--engine``: the rig's protocol logic in Python (``RigCore``) or in the C
 library through ctypes (``rig-sim --engine c``); the plant and the sockets are Python in both.
@@ -30,6 +34,7 @@ import argparse
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -38,11 +43,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from bio2haptic.knob import load_knob
 from bio2haptic.control.export_c import export_c
+from bio2haptic.knob import load_knob
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import c_build
+from bio2haptic.rig import protocol as p
 from bio2haptic.rig.host import HostSession
 from bio2haptic.rig.memory import VirtualLink
 from bio2haptic.rig.simulator import ENGINES, SimulatedRig, UdpRig, timing_summary
@@ -256,6 +263,64 @@ def loop_benchmarks(engine: str, options, plant, controller) -> None:
         rig.close()
 
 
+def stream_outcome(rig: UdpRig, run, recording) -> str:
+    """Run one stream (``run()`` returns when it ended); the rig's misses and the recording's held samples."""
+    since, misses = len(rig.counters.periods_s), rig.counters.deadline_misses
+    run()
+    summary = period_summary(rig, since)
+    flags = pd.read_csv(recording())["flags"].to_numpy()
+    return (f"{flags.size} samples recorded, {int(((flags & p.FLAG_HELD) > 0).sum())} played held (reference "
+            f"late), watchdog {'tripped' if (flags & p.FLAG_WATCHDOG).any() else 'not tripped'}; rig loop deadline "
+            f"misses {rig.counters.deadline_misses - misses} of {summary['ticks']}, "
+            f"jitter p99 {summary['jitter_p99_ms']:.4f} ms")
+
+
+def console_comparison(rig: UdpRig, case: str) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from console_browser import CHROMEDRIVER, CHROMIUM, Page, chromium
+
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        print("6. console: skipped, headless Chromium is not installed")
+        return
+    url, command = f"udp://127.0.0.1:{rig.address[1]}", [sys.executable, "-m", "bio2haptic"]
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        key = folder / "key"
+        key.write_bytes(KEY)
+        key.chmod(0o600)
+        record = folder / "cli.csv"
+        plain = stream_outcome(rig, lambda: subprocess.run(
+            [*command, "stream", case, "--rig", url, "--key-file", str(key), "--record", str(record)],
+            capture_output=True, check=False), lambda: record)
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        server = subprocess.Popen([*command, "console", "--rig", url, "--key-file", str(key), "--listen",
+                                   f"127.0.0.1:{port}", "--out", str(folder / "runs")], stdout=subprocess.PIPE,
+                                  stderr=subprocess.DEVNULL, text=True)
+        server.stdout.readline()
+        driver = chromium()
+        page = Page(driver, timeout_s=120.0)
+        driver.get(f"http://127.0.0.1:{port}/")
+        page.click(".slick-cell", case)
+        page.click("button", "Open case")
+        page.wait_text("Perceptual report")
+
+        def through_the_page():
+            page.click("button", "Stream to the rig")
+            page.wait_text("stream ended", timeout_s=600.0, model="live-status")
+
+        try:
+            console = stream_outcome(rig, through_the_page, lambda: next((folder / "runs").glob(f"{case}_*.csv")))
+        finally:
+            driver.quit()
+            server.terminate()
+            server.wait(timeout=30)
+    print(f"6. {case} streamed over loopback (load average {os.getloadavg()[0]:.1f}):")
+    print(f"   bio2haptic stream:                           {plain}")
+    print(f"   bio2haptic console, live page open in Chromium: {console}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--engine", nargs="+", choices=ENGINES, default=list(ENGINES),
@@ -264,11 +329,25 @@ def main() -> None:
     parser.add_argument("--kills", type=int, default=100, help="0 skips the watchdog benchmark")
     parser.add_argument("--flood-s", type=float, default=10.0, help="0 skips the flood benchmark")
     parser.add_argument("--hogs", type=int, default=0)
+    parser.add_argument("--console", metavar="CASE", help="only section 6: CASE streamed with and without the console")
     parser.add_argument("--no-realtime", dest="realtime", action="store_false",
                         help="leave the rig's loop at normal priority (default: SCHED_FIFO when permitted)")
     options = parser.parse_args()
     plant, parameters, tables = load_knob()
     controller = make_controller("hhc", parameters, tables)
+    if options.console:
+        rig = UdpRig(KEY, controller, plant, log_duty=True)
+        done = threading.Event()
+        worker = threading.Thread(target=lambda: rig.run(should_stop=done.is_set, realtime=options.realtime),
+                                  daemon=True)
+        worker.start()
+        try:
+            console_comparison(rig, options.console)
+        finally:
+            done.set()
+            worker.join()
+            rig.close()
+        return
     for engine in options.engine:
         loop_benchmarks(engine, options, plant, controller)
     c_rig_per_call()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import math
 import re
 import signal
@@ -172,6 +173,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_sweep(commands)
     _add_mechanisms(commands)
     _add_example_data(commands)
+    _add_console(commands)
 
     study = commands.add_parser(
         "pwm-study",
@@ -387,7 +389,7 @@ def _rig_sim(args: argparse.Namespace) -> None:
 
 
 def _stream(args: argparse.Namespace) -> int:
-    from . import io, pipeline
+    from . import io, perception, pipeline
     from .knob import load_knob
     from .rig import protocol
     from .rig.client import check_record_path, stream
@@ -401,10 +403,7 @@ def _stream(args: argparse.Namespace) -> int:
     io.refuse_overwrite([args.record], args.force)
     _check_actuator(args.actuator)
     _, reference, checks = pipeline.prepare_reference(case, knob=load_knob(args.actuator))
-    failed = [check for check in checks if check.status == "fail"]
-    if failed and not args.force:
-        raise ValueError(f"case {case.name!r} fails its perceptual check {failed[0].name!r} ({failed[0].message}); "
-                         "pass --force to stream it anyway")
+    perception.refuse_failed(case.name, checks, args.force)
 
     def terminate(signum, frame):  # SIGTERM ends the stream as Ctrl-C does: STOP sent, recording closed
         print("bio2haptic stream: terminated (SIGTERM); the rig was sent STOP and the recording holds what arrived",
@@ -529,7 +528,7 @@ def _diagnose(args: argparse.Namespace) -> None:
 
 
 # Commands whose Ctrl-C handling is their own (the rig is stopped, the recording closed).
-OWN_INTERRUPT_HANDLING = ("stream", "rig-sim")
+OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 
 COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
@@ -694,6 +693,44 @@ def _sweep(args: argparse.Namespace) -> None:
 COMMANDS["sweep"] = _sweep
 
 
+# -- console: the case library and the live rig in a browser page -------------------------------
+def _add_console(commands) -> None:
+    console = commands.add_parser(
+        "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
+        description="Serves the console (Bokeh server) on loopback unless told otherwise; binding elsewhere prints "
+        "a URL with a generated access token. The rig key is read here and never sent to the page. Ctrl-C stops.")
+    console.add_argument("--rig", default=None, metavar="udp://HOST:PORT", help="the rig the page streams to "
+                         "(editable in the page)")
+    console.add_argument("--key-file", type=Path, default=None, help="pre-shared rig key (default: "
+                         "$BIO2HAPTIC_RIG_KEY; without either the page cannot stream)")
+    console.add_argument("--listen", default="127.0.0.1:8050", metavar="HOST:PORT", help="default 127.0.0.1:8050")
+    console.add_argument("--out", type=Path, default=Path("console_runs"), help="folder of recordings, renderings "
+                         "and diagnoses (default console_runs)")
+
+
+def _console(args: argparse.Namespace) -> None:
+    import os
+
+    from .rig import protocol
+
+    if importlib.util.find_spec("bokeh") is None:  # an optional dependency
+        raise ValueError("the console needs Bokeh: pip install 'bio2haptic[console]'")
+    from .console.security import parse_listen
+
+    parse_listen(args.listen)
+    if args.rig is not None:
+        protocol.parse_url(args.rig)
+    key, problem = None, "no rig key: start the console with --key-file KEY or set BIO2HAPTIC_RIG_KEY"
+    if args.key_file is not None or os.environ.get("BIO2HAPTIC_RIG_KEY"):
+        key = _load_key(args)
+    from .console.server import serve
+
+    serve(args.listen, args.rig, key, args.out, key_problem=problem)
+
+
+COMMANDS["console"] = _console
+
+
 def _run(args: argparse.Namespace) -> int:
     """Run the command's function; its exit code (0 unless it returns one)."""
     return COMMANDS[args.command](args) or 0
@@ -721,17 +758,21 @@ def main(argv: list[str] | None = None) -> int:
             return _interrupted(args.command, interrupts.received() or interrupts.Interrupted(signal.SIGINT))
 
 
+REPORTED_ERRORS = (ValueError, OSError, RuntimeError)  # bad input (ParameterError), a file, a solver
+
+
+def error_message(error: Exception) -> str:
+    """The one line said for a bad-input, file or solver error (the console shows the same)."""
+    message = f"file error: {error}" if isinstance(error, OSError) else str(error)
+    return "; ".join(line.strip() for line in message.splitlines() if line.strip())
+
+
 def _main(args: argparse.Namespace) -> int:
     try:
         return _run(args)
-    except ValueError as error:  # ParameterError and other bad input
-        message = str(error)
-    except OSError as error:
-        message = f"file error: {error}"
-    except RuntimeError as error:  # a solver that did not converge
-        message = str(error)
+    except REPORTED_ERRORS as error:
+        message = error_message(error)
     interrupts.raise_if_received()  # an error caused by the interruption is reported as one
-    message = "; ".join(line.strip() for line in message.splitlines() if line.strip())  # one line
     print(f"bio2haptic {args.command}: error: {message}", file=sys.stderr)
     return 2
 
