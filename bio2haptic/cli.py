@@ -8,20 +8,31 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import math
 import re
 import signal
 import sys
 import textwrap
-import warnings
 from pathlib import Path
 
-from . import interrupts
+from . import cli_batch, cli_tools, interrupts
+from .cli_common import check_actuator, load_key
 from .cases import Case, check_library, load_case
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
 from .provenance import package_version
+
+
+DESCRIPTION = ("Tissue models of brain surgery (needle insertion, intracerebral infusion) rendered as torque on an "
+               "MR-fluid haptic knob: torque references with perceptual checks, the knob's controllers and model, the "
+               "live rig, and the diagnosis of recordings.")
+EPILOG = """start here:
+  bio2haptic cases                         the clinical-demo case library
+  bio2haptic render infusion_medium        a case through the whole chain: files, report, figure
+  bio2haptic example-data examples         recordings to try identify and diagnose on
+  bio2haptic COMMAND --help                a command's options
+
+docs: README.md and docs/ in the source distribution"""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -36,7 +47,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="bio2haptic", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="bio2haptic", description=textwrap.fill(DESCRIPTION, 79), epilog=EPILOG,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -169,11 +181,11 @@ def _build_parser() -> argparse.ArgumentParser:
     diagnosis.add_argument("--json", type=Path, help="write the report as JSON here")
     diagnosis.add_argument("--figure", type=Path, help="write the figure (PNG) here")
     diagnosis.add_argument("--force", action="store_true", help="overwrite existing outputs")
-    _add_diagnose_batch(commands)
-    _add_sweep(commands)
-    _add_mechanisms(commands)
-    _add_example_data(commands)
-    _add_console(commands)
+    cli_batch.add_diagnose_batch(commands)
+    cli_batch.add_sweep(commands)
+    cli_tools.add_mechanisms(commands)
+    cli_tools.add_example_data(commands)
+    cli_tools.add_console(commands)
 
     study = commands.add_parser(
         "pwm-study",
@@ -229,7 +241,7 @@ def _render(args: argparse.Namespace) -> None:
             cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     else:
         raise ValueError("name a case (see 'bio2haptic cases') or give --Q and --kappa")
-    _check_actuator(args.actuator)
+    check_actuator(args.actuator)
     from . import io, pipeline  # after the arguments were checked: bad input is refused at once
     from .knob import load_knob
 
@@ -257,14 +269,6 @@ def _family_folder(names: list[str]) -> Path:
     """A family's default folder, named after its cases, so two families never share one."""
     joined = "_".join(names)
     return Path(f"render_{joined}" if len(joined) <= 60 else f"render_{names[0]}_and_{len(names) - 1}_more")
-
-
-def _check_actuator(name_or_path: str) -> None:
-    """Refuse an unknown actuator parameter set or a bad file before any work."""
-    from .actuator.parameters import load_actuator_mechanisms, load_actuator_parameters
-
-    load_actuator_parameters(name_or_path)
-    load_actuator_mechanisms(name_or_path)
 
 
 def _print_rendering(rendering) -> None:
@@ -346,18 +350,6 @@ def _export_interactive(args: argparse.Namespace) -> None:
     print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
-def _load_key(args: argparse.Namespace) -> bytes:
-    """The rig key; a weak key's warning as one line on stderr."""
-    from .rig import protocol
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", protocol.LowEntropyKeyWarning)
-        key = protocol.load_key(args.key_file)
-    for warning in caught:
-        print(f"bio2haptic {args.command}: warning: {warning.message}", file=sys.stderr)
-    return key
-
-
 def _rig_sim(args: argparse.Namespace) -> None:
     from .knob import load_knob
     from .rig import protocol
@@ -366,8 +358,8 @@ def _rig_sim(args: argparse.Namespace) -> None:
     host, port = protocol.parse_url(f"udp://{args.listen}")
     if args.duration_s is not None and not 0.0 < args.duration_s < math.inf:
         raise ValueError(f"--duration-s must be a positive number of seconds, got {args.duration_s}")
-    key = _load_key(args)
-    _check_actuator(args.actuator)
+    key = load_key(args)
+    check_actuator(args.actuator)
     knob = load_knob(args.actuator)
     rig = UdpRig(key, knob.controller(args.controller), knob.plant, host=host, port=port, seed=args.seed,
                  engine=args.engine)
@@ -394,14 +386,14 @@ def _stream(args: argparse.Namespace) -> int:
     from .rig import protocol
     from .rig.client import check_record_path, stream
 
-    key = _load_key(args)
+    key = load_key(args)
     protocol.parse_url(args.rig)
     check_record_path(args.record)
     case = load_case(args.case)
     if args.playback_s is not None:
         case = dataclasses.replace(case, playback_s=args.playback_s)
     io.refuse_overwrite([args.record], args.force)
-    _check_actuator(args.actuator)
+    check_actuator(args.actuator)
     _, reference, checks = pipeline.prepare_reference(case, knob=load_knob(args.actuator))
     perception.refuse_failed(case.name, checks, args.force)
 
@@ -533,202 +525,7 @@ OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
             "export-c": _export_c, "rig-sim": _rig_sim, "diagnose": _diagnose, "stream": _stream,
-            "play": _play}
-
-
-# -- example-data: recordings made by the models, for the README's commands -----------------------
-def _add_example_data(commands) -> None:
-    examples = commands.add_parser(
-        "example-data", help="write example recordings made by the models (sweeps, infusion, damper) into a folder",
-        description="Small recordings made by the models with sensor noise, two of them with a mechanism the nominal "
-        "model leaves out, so identify, diagnose and diagnose-batch can be tried as the README shows. The folder's "
-        "README.txt says what each file is.")
-    examples.add_argument("folder", type=Path, help="where to write them (created)")
-    examples.add_argument("--force", action="store_true", help="overwrite existing files")
-
-
-def _example_data(args: argparse.Namespace) -> None:
-    from .example_data import write_example_data
-
-    files = write_example_data(args.folder, force=args.force)
-    print(f"wrote           {len(files)} files in {args.folder}: {', '.join(path.name for path in files)}")
-    print(f"see             {args.folder / 'README.txt'}")
-
-
-COMMANDS["example-data"] = _example_data
-
-
-# -- mechanisms: every model's switchable physics, as its module declares it ---------------------
-def _add_mechanisms(commands) -> None:
-    listing = commands.add_parser(
-        "mechanisms", help="the switchable mechanisms of each model: nominal or optional, diagnosable, parameters",
-        description="Read from the mechanisms each model module declares: what a case's mechanisms list, a "
-        "diagnosis and an actuator file's [mechanisms] table may name.")
-    listing.add_argument("kind", nargs="?", choices=list(KINDS), help="one model (default: all)")
-    listing.add_argument("--markdown", action="store_true", help="print Markdown tables (as in the docs)")
-
-
-def _mechanisms(args: argparse.Namespace) -> None:
-    for index, kind in enumerate([KINDS[args.kind]] if args.kind else KINDS.values()):
-        catalogue = kind.catalogue()
-        if index:
-            print()
-        print(f"## {kind.name} ({kind.model})" if args.markdown else f"{kind.name} ({kind.model})")
-        if args.markdown:
-            print()
-            print(catalogue.markdown())
-            continue
-        for mechanism in catalogue:
-            role = "nominal" if mechanism.nominal else "option"
-            role += ", diagnosable" if mechanism.diagnosable else ""
-            print(f"  {mechanism.name:<30} {role:<22} {mechanism.doc}")
-            for p in mechanism.parameters:
-                print(f"  {'':<30} {'':<22}   {p.name} [{p.unit}], fit {p.low:g} .. {p.high:g}"
-                      f"{' (log)' if p.log else ''}")
-
-
-COMMANDS["mechanisms"] = _mechanisms
-
-
-# -- diagnose-batch: every recording of a folder on Dask -------------------------------------
-def _add_diagnose_batch(commands) -> None:
-    batch = commands.add_parser(
-        "diagnose-batch", help="diagnose a folder (or glob) of recordings on Dask: one report each and one table",
-        description="Diagnoses every recording on a Dask cluster (a local one sized to the machine, or an existing "
-        "scheduler) and writes OUT/reports/NAME.json per recording and OUT/diagnoses.parquet and .csv. A rerun "
-        "reuses each report whose recording (sha256) and subject are unchanged; a bad file is a row with its "
-        "error. Exit code 1 if any recording failed.")
-    batch.add_argument("recordings", metavar="DIR|GLOB", help="a folder (its *.csv, *.tdms, *.parquet), a quoted "
-                       "pattern such as 'runs/*.csv', or one file")
-    source = batch.add_mutually_exclusive_group(required=True)
-    source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
-    source.add_argument("--kind", choices=list(KINDS),
-                        help="the kind's base model, every library mechanism off")
-    batch.add_argument("--out", type=Path, default=Path("diagnose_batch"),
-                       help="output folder (default diagnose_batch)")
-    batch.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786 "
-                       "(default: a local cluster)")
-    batch.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster "
-                       "(default: one per core)")
-    batch.add_argument("--force", action="store_true", help="diagnose every recording again, even unchanged ones")
-
-
-def _diagnose_batch(args: argparse.Namespace) -> int:
-    from .batch.cluster import check_workers, dask_client
-    from .batch.diagnose import check_subject, diagnose_batch, find_recordings
-
-    check_workers(args.workers)
-    check_subject(args.kind, args.case)  # bad input is refused before a cluster starts
-    find_recordings(args.recordings, exclude=args.out)
-    with dask_client(args.scheduler, args.workers) as client:
-        result = diagnose_batch(args.recordings, args.out, client=client, kind=args.kind, case=args.case,
-                                force=args.force)
-    print(f"recordings      {len(result.table)}: diagnosed {result.diagnosed}, reused {result.reused}, "
-          f"failed {result.failed}")
-    for row in result.table[result.table["status"] == "failed"].itertuples():
-        print(f"  failed        {row.error if row.file in row.error else f'{row.file}: {row.error}'}")
-    print(f"wrote           {', '.join(str(path) for path in result.files)} and {args.out / 'reports'}")
-    if result.failed:
-        print(f"bio2haptic diagnose-batch: error: {result.failed} of {len(result.table)} recordings could not be "
-              "diagnosed (see the table's error column)", file=sys.stderr)
-        return 1
-    return 0
-
-
-COMMANDS["diagnose-batch"] = _diagnose_batch
-
-
-# -- sweep: a case over a grid or a Latin hypercube of its parameters, on Dask ------------------
-def _add_sweep(commands) -> None:
-    sweep = commands.add_parser(
-        "sweep", help="evaluate a case over a grid (or Latin hypercube) of tissue parameters on Dask",
-        description="Tissue signal, torque reference and perceptual checks at every point (with --render also the "
-        "closed loop on the knob model); writes OUT/sweep.parquet, sweep.csv, sweep.json and sweep.png (a line for "
-        "one parameter, a heatmap for two).")
-    sweep.add_argument("case", metavar="CASE", help="case name (see 'bio2haptic cases') or .toml file")
-    sweep.add_argument("--vary", action="append", required=True, metavar="NAME=START:STOP:N[:log]",
-                       help="a parameter and its range, e.g. Q=5e-11:1.5e-10:3 or kappa=1e-18:1e-16:5:log "
-                       "(repeatable; with --samples leave N out)")
-    sweep.add_argument("--samples", type=int, metavar="N", help="a Latin hypercube of N points instead of the grid")
-    sweep.add_argument("--seed", type=int, default=0, help="seed of the Latin hypercube and the sensor noise "
-                       "(default 0)")
-    sweep.add_argument("--render", action="store_true", help="also run the closed loop on the knob model "
-                       "(fidelity check, tracking RMSE)")
-    sweep.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
-                       help="controller for --render and the feasibility check (default: the case's)")
-    sweep.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
-                       help="the knob's actuator parameter set (default mrf_knob)")
-    sweep.add_argument("--out", type=Path, default=None, help="output folder (default sweep_<case>)")
-    sweep.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a local cluster)")
-    sweep.add_argument("--workers", type=int, metavar="N", help="worker processes of the local cluster "
-                       "(default: one per core)")
-    sweep.add_argument("--force", action="store_true", help="overwrite existing outputs")
-
-
-def _sweep(args: argparse.Namespace) -> None:
-    from .batch.cluster import check_workers, dask_client
-    from .batch.sweep import check_axes, check_ends, parse_vary, run_sweep
-
-    if args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
-    case = load_case(args.case)
-    axes = [parse_vary(text, case, samples=args.samples) for text in args.vary]
-    total = check_axes(axes, args.samples)
-    check_ends(case, axes)
-    _check_actuator(args.actuator)
-    check_workers(args.workers)
-    out = args.out or Path(f"sweep_{case.name}")
-    with dask_client(args.scheduler, args.workers) as client:
-        table, files = run_sweep(case, axes, out, client=client, samples=args.samples, seed=args.seed,
-                                 render=args.render, controller=args.controller, actuator=args.actuator,
-                                 force=args.force)
-    failed = int(table["error"].notna().sum())
-    verdicts = table["verdict"].value_counts().to_dict() if "verdict" in table else {}
-    print(f"points          {total}: " + ", ".join(f"{key} {value}" for key, value in sorted(verdicts.items()))
-          + (f", failed {failed}" if failed else ""))
-    print(f"plateau         {table['plateau_Nmm'].min():.1f}-{table['plateau_Nmm'].max():.1f} N mm")
-    print(f"wrote           {', '.join(str(path) for path in files)}")
-
-
-COMMANDS["sweep"] = _sweep
-
-
-# -- console: the case library and the live rig in a browser page -------------------------------
-def _add_console(commands) -> None:
-    console = commands.add_parser(
-        "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
-        description="Serves the console (Bokeh server) on loopback unless told otherwise; binding elsewhere prints "
-        "a URL with a generated access token. The rig key is read here and never sent to the page. Ctrl-C stops.")
-    console.add_argument("--rig", default=None, metavar="udp://HOST:PORT", help="the rig the page streams to "
-                         "(editable in the page)")
-    console.add_argument("--key-file", type=Path, default=None, help="pre-shared rig key (default: "
-                         "$BIO2HAPTIC_RIG_KEY; without either the page cannot stream)")
-    console.add_argument("--listen", default="127.0.0.1:8050", metavar="HOST:PORT", help="default 127.0.0.1:8050")
-    console.add_argument("--out", type=Path, default=Path("console_runs"), help="folder of recordings, renderings "
-                         "and diagnoses (default console_runs)")
-
-
-def _console(args: argparse.Namespace) -> None:
-    import os
-
-    from .rig import protocol
-
-    if importlib.util.find_spec("bokeh") is None:  # an optional dependency
-        raise ValueError("the console needs Bokeh: pip install 'bio2haptic[console]'")
-    from .console.security import parse_listen
-
-    parse_listen(args.listen)
-    if args.rig is not None:
-        protocol.parse_url(args.rig)
-    key, problem = None, "no rig key: start the console with --key-file KEY or set BIO2HAPTIC_RIG_KEY"
-    if args.key_file is not None or os.environ.get("BIO2HAPTIC_RIG_KEY"):
-        key = _load_key(args)
-    from .console.server import serve
-
-    serve(args.listen, args.rig, key, args.out, key_problem=problem)
-
-
-COMMANDS["console"] = _console
+            "play": _play, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -1,0 +1,103 @@
+"""Commands of the command line beside rendering: example-data, mechanisms, console."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+from pathlib import Path
+
+from .cli_common import load_key
+from .kinds import KINDS
+
+HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
+
+
+# -- example-data: recordings made by the models, for the README's commands -----------------------
+def add_example_data(commands) -> None:
+    examples = commands.add_parser(
+        "example-data", help="write example recordings made by the models (sweeps, infusion, damper) into a folder",
+        description="Small recordings made by the models with sensor noise, two of them with a mechanism the nominal "
+        "model leaves out, so identify, diagnose and diagnose-batch can be tried as the README shows. The folder's "
+        "README.txt says what each file is.")
+    examples.add_argument("folder", type=Path, help="where to write them (created)")
+    examples.add_argument("--force", action="store_true", help="overwrite existing files")
+
+
+def _example_data(args: argparse.Namespace) -> None:
+    from .example_data import write_example_data
+
+    files = write_example_data(args.folder, force=args.force)
+    print(f"wrote           {len(files)} files in {args.folder}: {', '.join(path.name for path in files)}")
+    print(f"see             {args.folder / 'README.txt'}")
+
+
+HANDLERS["example-data"] = _example_data
+
+
+# -- mechanisms: every model's switchable physics, as its module declares it ---------------------
+def add_mechanisms(commands) -> None:
+    listing = commands.add_parser(
+        "mechanisms", help="the switchable mechanisms of each model: nominal or optional, diagnosable, parameters",
+        description="Read from the mechanisms each model module declares: what a case's mechanisms list, a "
+        "diagnosis and an actuator file's [mechanisms] table may name.")
+    listing.add_argument("kind", nargs="?", choices=list(KINDS), help="one model (default: all)")
+    listing.add_argument("--markdown", action="store_true", help="print Markdown tables (as in the docs)")
+
+
+def _mechanisms(args: argparse.Namespace) -> None:
+    for index, kind in enumerate([KINDS[args.kind]] if args.kind else KINDS.values()):
+        catalogue = kind.catalogue()
+        if index:
+            print()
+        print(f"## {kind.name} ({kind.model})" if args.markdown else f"{kind.name} ({kind.model})")
+        if args.markdown:
+            print()
+            print(catalogue.markdown())
+            continue
+        for mechanism in catalogue:
+            role = "nominal" if mechanism.nominal else "option"
+            role += ", diagnosable" if mechanism.diagnosable else ""
+            print(f"  {mechanism.name:<30} {role:<22} {mechanism.doc}")
+            for p in mechanism.parameters:
+                print(f"  {'':<30} {'':<22}   {p.name} [{p.unit}], fit {p.low:g} .. {p.high:g}"
+                      f"{' (log)' if p.log else ''}")
+
+
+HANDLERS["mechanisms"] = _mechanisms
+
+
+# -- console: the case library and the live rig in a browser page -------------------------------
+def add_console(commands) -> None:
+    console = commands.add_parser(
+        "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
+        description="Serves the console (Bokeh server) on loopback unless told otherwise; binding elsewhere prints "
+        "a URL with a generated access token. The rig key is read here and never sent to the page. Ctrl-C stops.")
+    console.add_argument("--rig", default=None, metavar="udp://HOST:PORT", help="the rig the page streams to "
+                         "(editable in the page)")
+    console.add_argument("--key-file", type=Path, default=None, help="pre-shared rig key (default: "
+                         "$BIO2HAPTIC_RIG_KEY; without either the page cannot stream)")
+    console.add_argument("--listen", default="127.0.0.1:8050", metavar="HOST:PORT", help="default 127.0.0.1:8050")
+    console.add_argument("--out", type=Path, default=Path("console_runs"), help="folder of recordings, renderings "
+                         "and diagnoses (default console_runs)")
+
+
+def _console(args: argparse.Namespace) -> None:
+    from .rig import protocol
+
+    if importlib.util.find_spec("bokeh") is None:  # an optional dependency
+        raise ValueError("the console needs Bokeh: pip install 'bio2haptic[console]'")
+    from .console.security import parse_listen
+
+    parse_listen(args.listen)
+    if args.rig is not None:
+        protocol.parse_url(args.rig)
+    key, problem = None, "no rig key: start the console with --key-file KEY or set BIO2HAPTIC_RIG_KEY"
+    if args.key_file is not None or os.environ.get("BIO2HAPTIC_RIG_KEY"):
+        key = load_key(args)
+    from .console.server import serve
+
+    serve(args.listen, args.rig, key, args.out, key_problem=problem)
+
+
+HANDLERS["console"] = _console
