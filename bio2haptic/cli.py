@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import re
 import signal
 import sys
 import textwrap
 from pathlib import Path
 
-from . import cli_batch, cli_tools, interrupts
-from .cli_common import check_actuator, load_key
+from . import cli_batch, cli_rig, cli_tools, interrupts
+from .cli_common import check_actuator
 from .cases import Case, check_library, load_case
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
@@ -117,38 +116,7 @@ def _build_parser() -> argparse.ArgumentParser:
                         help="HHC tables from 'bio2haptic identify' (default: identified from the actuator model)")
     export.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
-    rig = commands.add_parser(
-        "rig-sim",
-        help="stand in for the lab's rig: the knob model and the controller at 1 kHz behind the UDP protocol",
-        description="Simulated rig (docs/rig-protocol.md). Binds to loopback unless told otherwise. Ctrl-C stops it.",
-    )
-    rig.add_argument("--listen", default="127.0.0.1:9870", metavar="HOST:PORT", help="default 127.0.0.1:9870")
-    rig.add_argument("--key-file", type=Path, default=None, help="pre-shared key (default: $BIO2HAPTIC_RIG_KEY)")
-    rig.add_argument("--controller", choices=CONTROLLER_NAMES, default="hhc")
-    rig.add_argument("--seed", type=int, default=0, help="sensor noise seed of each stream")
-    rig.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
-                      help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
-    rig.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
-    rig.add_argument("--engine", choices=["python", "c"], default="python",
-                     help="the rig's protocol logic: python (default) or c, the C library of rig_c/ for the "
-                     "real-time target (built on first use; needs a C compiler and libssl-dev)")
-
-    streamer = commands.add_parser(
-        "stream",
-        help="play a case into the rig in real time and record what it measured",
-        description="Arms the rig, streams the case's torque reference ahead of time, records the telemetry to CSV "
-        "(flushed every 100 ms) and stops the rig at the end or on Ctrl-C.",
-    )
-    streamer.add_argument("case", metavar="CASE", help="case name or .toml file")
-    streamer.add_argument("--rig", required=True, metavar="udp://HOST:PORT", help="the rig (or bio2haptic rig-sim)")
-    streamer.add_argument("--record", type=Path, required=True, metavar="run.csv|run.tdms",
-                          help="recording to write: CSV, or TDMS (LabVIEW) for a .tdms name")
-    streamer.add_argument("--key-file", type=Path, default=None, help="pre-shared key (default: $BIO2HAPTIC_RIG_KEY)")
-    streamer.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
-                      help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
-    streamer.add_argument("--playback-s", type=float, default=None, help="play the procedure in this many seconds")
-    streamer.add_argument("--force", action="store_true",
-                          help="stream even if the case fails its perceptual checks; overwrite the recording")
+    cli_rig.add_parsers(commands)
 
     listing = commands.add_parser("cases", help="list the clinical-demo case library, or describe one case")
     listing.add_argument("action", nargs="?", choices=["list", "show"], default="list")
@@ -350,81 +318,6 @@ def _export_interactive(args: argparse.Namespace) -> None:
     print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
-def _rig_sim(args: argparse.Namespace) -> None:
-    from .knob import load_knob
-    from .rig import protocol
-    from .rig.simulator import UdpRig, timing_summary
-
-    host, port = protocol.parse_url(f"udp://{args.listen}")
-    if args.duration_s is not None and not 0.0 < args.duration_s < math.inf:
-        raise ValueError(f"--duration-s must be a positive number of seconds, got {args.duration_s}")
-    key = load_key(args)
-    check_actuator(args.actuator)
-    knob = load_knob(args.actuator)
-    rig = UdpRig(key, knob.controller(args.controller), knob.plant, host=host, port=port, seed=args.seed,
-                 engine=args.engine)
-    print(f"rig-sim listening on udp://{rig.address[0]}:{rig.address[1]} ({args.controller} on {args.actuator}, "
-          f"1 kHz, {args.engine} engine); Ctrl-C stops",
-          flush=True)
-    try:
-        counters = rig.run(args.duration_s, realtime=True)
-    except KeyboardInterrupt:
-        counters = rig.counters
-    finally:
-        rig.close()
-    summary = timing_summary(counters.periods_s) if counters.periods_s else {}
-    print(f"real-time scheduling {'granted' if rig.realtime else 'not granted (run as root for SCHED_FIFO)'}")
-    print(f"ticks {counters.ticks}, deadline misses {counters.deadline_misses}, dropped packets: auth "
-          f"{counters.dropped_auth}, replay {counters.dropped_replay}, malformed {counters.dropped_malformed}, "
-          f"other session or sender {counters.dropped_other}; "
-          f"period jitter p99 {summary.get('jitter_p99_ms', float('nan')):.3f} ms")
-
-
-def _stream(args: argparse.Namespace) -> int:
-    from . import io, perception, pipeline
-    from .knob import load_knob
-    from .rig import protocol
-    from .rig.client import check_record_path, stream
-
-    key = load_key(args)
-    protocol.parse_url(args.rig)
-    check_record_path(args.record)
-    case = load_case(args.case)
-    if args.playback_s is not None:
-        case = dataclasses.replace(case, playback_s=args.playback_s)
-    io.refuse_overwrite([args.record], args.force)
-    check_actuator(args.actuator)
-    _, reference, checks = pipeline.prepare_reference(case, knob=load_knob(args.actuator))
-    perception.refuse_failed(case.name, checks, args.force)
-
-    def terminate(signum, frame):  # SIGTERM ends the stream as Ctrl-C does: STOP sent, recording closed
-        print("bio2haptic stream: terminated (SIGTERM); the rig was sent STOP and the recording holds what arrived",
-              file=sys.stderr)
-        raise SystemExit(143)
-
-    previous = signal.signal(signal.SIGTERM, terminate)
-    try:
-        result = stream(reference.torque_Nmm, args.rig, key, args.record)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    print(f"streamed        {result.samples_sent} samples, received {result.samples_received}, "
-          f"RMSE {result.rmse_Nmm:.2f} N mm")
-    auth, replay, malformed, other = result.dropped_by_rig
-    print(f"rig dropped     auth {auth}, replay {replay}, malformed {malformed}, other session or sender {other}")
-    names = [name for bit, name in protocol.FLAG_NAMES.items() if result.flags_seen & bit]
-    print(f"rig flags       {', '.join(names) or 'none'}")
-    print(f"wrote           {args.record}")
-    if result.stopped_by_user:
-        return 130
-    if result.samples_received < result.samples_sent:
-        print(f"bio2haptic stream: error: the rig stopped sending telemetry after "
-              f"{result.samples_received / 1000:.2f} s of {result.samples_sent / 1000:.2f} s "
-              f"({protocol.REASONS.get(result.rig_reason, result.rig_reason)}); the recording holds what arrived",
-              file=sys.stderr)
-        return 1
-    return 0
-
-
 def _cases(args: argparse.Namespace) -> None:
     if args.action == "list":
         for name in check_library():
@@ -524,8 +417,8 @@ OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 
 COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
-            "export-c": _export_c, "rig-sim": _rig_sim, "diagnose": _diagnose, "stream": _stream,
-            "play": _play, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
+            "export-c": _export_c, "diagnose": _diagnose,
+            "play": _play, **cli_rig.HANDLERS, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 
 
 def _run(args: argparse.Namespace) -> int:
