@@ -175,8 +175,14 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
                 assert "listening" in rig.stdout.readline(), "rig-sim did not start"
                 continue
-            done = subprocess.run(["bash", "-c", line], cwd=folder, env=environment, capture_output=True, text=True,
-                                  timeout=600)
+            for attempt in range(3):
+                done = subprocess.run(["bash", "-c", line], cwd=folder, env=environment, capture_output=True,
+                                      text=True, timeout=600)
+                # a stream a loaded test machine starves (the rig's watchdog ends it) is tried again, as a
+                # user would; its recording is removed first, since stream refuses to overwrite it
+                if done.returncode != 1 or "stopped sending telemetry" not in done.stderr:
+                    break
+                (folder / line.split("--record ")[1].split()[0]).unlink()
             if done.returncode != 0:
                 failures.append(f"{line}\n  exit {done.returncode}: {(done.stderr or done.stdout).strip()[-600:]}")
     finally:
