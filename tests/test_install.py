@@ -154,7 +154,8 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
     """The "Using it" block, line by line, with the installed command, in an empty folder.
 
     ``rig-sim`` runs in the background (as in another terminal) until the lines after it are
-    done; ``COMMAND --help`` is tried with every command.
+    done; the ``console`` server is started, must say where it serves, and is stopped with
+    Ctrl-C; ``COMMAND --help`` is tried with every command.
     """
     from bio2haptic.cli import COMMANDS
 
@@ -175,6 +176,9 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
                 assert "listening" in rig.stdout.readline(), "rig-sim did not start"
                 continue
+            if line.startswith("bio2haptic console") and "--help" not in line:
+                failures += _serve_and_stop(line, folder, environment)
+                continue
             for attempt in range(3):
                 done = subprocess.run(["bash", "-c", line], cwd=folder, env=environment, capture_output=True,
                                       text=True, timeout=600)
@@ -192,3 +196,22 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
             rig.stdout.close()
     assert not failures, "\n".join(failures)
     assert rig is not None and rig.returncode in (0, 130)
+
+
+def _serve_and_stop(line: str, folder: Path, environment: dict) -> list[str]:
+    """Start a server command, wait for the line saying where it serves, stop it with Ctrl-C."""
+    server = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=folder, env=environment, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        first = server.stdout.readline()
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=60)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+        server.stdout.close()
+    if "http://" not in first or server.returncode not in (0, 130):
+        return [f"{line}\n  exit {server.returncode}: {first.strip()[-600:]}"]
+    return []
+
