@@ -113,6 +113,35 @@ def test_sensor_first_order_lag_reaches_63_percent_at_its_time_constant(knob):
     assert 0.5 * lag_only < reached < lag_only + 0.01
 
 
+def test_flux_inductance_is_the_gap_flux_linkage_and_leaves_the_static_torque_alone(knob):
+    """L(i) = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s); the small-current step rises with τ = L(0)/R."""
+    from bio2haptic.actuator.plant import coil_inductance_H
+    from kernel.ops import PythonMath
+
+    area = math.pi * (knob.disk_outer_radius_m ** 2 - knob.disk_inner_radius_m ** 2)
+    unsaturated = knob.coil_inductance_H + knob.coil_turns ** 2 * area * knob.gap_field_saturation_T \
+        / knob.saturation_ampere_turns
+    on = frozenset({"flux_inductance", "magnetic_saturation"})
+    assert coil_inductance_H(0.0, knob, on, PythonMath) == pytest.approx(unsaturated, rel=1e-12)
+    assert coil_inductance_H(0.0, knob, frozenset(), PythonMath) == knob.coil_inductance_H
+    # a small duty keeps N·i/Θ_s below 0.05: the current is first order with τ = L(0)/R at 1e-3 accuracy
+    model = ActuatorModel(knob, mechanisms=on)
+    run = model.simulate(np.full(1500, 0.01), seed=None)
+    resistance = knob.coil_resistance_20C_ohm * (1 + knob.copper_temperature_coefficient_1_K
+                                                 * (knob.ambient_temperature_C - 20.0))
+    tau_samples = int(round(unsaturated / resistance / 1e-3))
+    assert run.current_A[tau_samples - 1] / run.current_A[-1] == pytest.approx(1 - math.exp(-1), abs=0.01)
+    # static torque: the same backbone with and without it (only the current's dynamics change)
+    levels = np.repeat([0.2, 0.6, 1.0], 1500)
+    plain = ActuatorModel(knob, mechanisms=frozenset({"magnetic_saturation"})).simulate(levels, seed=None)
+    slow = model.simulate(levels, seed=None)
+    ends = [1499, 2999, 4499]
+    assert slow.T_true_Nmm[ends] == pytest.approx(plain.T_true_Nmm[ends], rel=1e-3)
+    # the gap flux linkage makes the coil several times slower than L_0/R alone
+    assert np.argmax(slow.current_A[:1500] > 0.63 * slow.current_A[1499]) > \
+        np.argmax(plain.current_A[:1500] > 0.63 * plain.current_A[1499]) * 5
+
+
 def test_calibrated_set_is_loadable_by_name_and_the_original_stays(knob):
     calibrated = load_actuator_model("mrf_knob_calibrated")
     assert {"shaft_ripple", "sensor_delay", "drive_speed_ripple"} <= calibrated.mechanisms

@@ -67,6 +67,11 @@ class ActuatorParameters:
         return self.supply_voltage_V / self.coil_resistance_20C_ohm
 
     @property
+    def gap_area_m2(self) -> float:
+        """π(r_o² − r_i²) [m²]: the disk face the gap flux crosses."""
+        return math.pi * (self.disk_outer_radius_m**2 - self.disk_inner_radius_m**2)
+
+    @property
     def effective_radius_m(self) -> float:
         """r_eff = (2/3)(r_o³ − r_i³)/(r_o² − r_i²) [m]."""
         ro, ri = self.disk_outer_radius_m, self.disk_inner_radius_m

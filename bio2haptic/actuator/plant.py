@@ -2,7 +2,7 @@
 
 Chain (equations and sources in ``docs/actuator-model.md``):
 
-    duty α → H-bridge (15 V, freewheeling off-time) → coil  L di/dt = V(t) − R(T)·i
+    duty α → H-bridge (15 V, freewheeling off-time) → coil  L di/dt = V(t) − R(T)·i, L(i) with flux_inductance
            → eddy-current lag  τ_e di_m/dt = i − i_m                     (field_lag)
            → Prandtl–Ishlinskii hysteresis  y = (1−s)·i_m + s·mean_k play_rk(i_m)  (hysteresis)
            → gap field  B = B_s·tanh(N·y/Θ_s), Θ_s in ampere-turns       (magnetic_saturation)
@@ -38,9 +38,10 @@ from kernel.validation import ParameterError, check_finite, check_range
 from .parameters import ActuatorParameters, load_actuator_mechanisms, load_actuator_parameters
 
 # The knob model is the nominal ones; the others are options (a case, a diagnosis or a calibrated
-# parameter set's [mechanisms] table switches them on). The last four are the test rig's: torque ripple
-# locked to the shaft angle, the drive motor's speed ripple, the H-bridge's dead time and the duty's
-# resolution (docs/actuator-model.md, "Closed-loop calibration"). The diagnosis library comes first,
+# parameter set's [mechanisms] table switches them on). shaft_ripple .. duty_quantisation are the test
+# rig's: torque ripple locked to the shaft angle, the drive motor's speed ripple, the H-bridge's dead time
+# and the duty's resolution; flux_inductance the coil's current-dependent inductance
+# (docs/actuator-model.md, "Closed-loop calibration"). The diagnosis library comes first,
 # in the order a diagnosis tries it.
 _HYSTERESIS = (MechanismParameter("hysteresis_share", "-", 0.02, 0.9, log=False),
                MechanismParameter("hysteresis_threshold_A", "A", 0.005, 0.3))
@@ -77,6 +78,9 @@ CATALOGUE = Catalogue("actuator", [
               source="Cytron MDD10A class"),
     Mechanism("duty_quantisation", "the PWM counter's duty resolution, α ← q·round(α/q)", diagnosable=False,
               source="seed paper: 40 MHz FPGA clock, 10 kHz carrier"),
+    Mechanism("flux_inductance", "the coil's inductance is its flux linkage through the gaps, "
+              "L(i) = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s): slow at low current, fast in saturation",
+              diagnosable=False, source="Faraday's law on the model's own gap field B_s·tanh(N·i/Θ_s), area π(r_o² − r_i²)"),
 ])
 MECHANISMS = CATALOGUE.names
 DEFAULT_MECHANISMS = CATALOGUE.nominal
@@ -109,13 +113,30 @@ class DriveConfig:
         return max(1, math.ceil(self.dt_s * self.pwm_frequency_Hz * SUBSTEPS_PER_CARRIER_PERIOD))
 
 
-def ripple_amplitude_A(alpha, resistance_ohm, p: ActuatorParameters, pwm_frequency_Hz: float, ops):
+def coil_inductance_H(current_A, p: ActuatorParameters, mechanisms: frozenset, ops):
+    """The coil's incremental inductance [H].
+
+    Without ``flux_inductance``, the constant ``coil_inductance_H``. With it, the flux linkage
+    λ = L_0·i + N·A·B(i) with the gap field of ``magnetic_saturation``, B = B_s·tanh(N·i/Θ_s),
+    through the disk face A = π(r_o² − r_i²): dλ/di = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s)
+    (``coil_inductance_H`` is then L_0, the flux that does not cross the gaps).
+    """
+    if "flux_inductance" not in mechanisms:
+        return p.coil_inductance_H
+    knee = ops.tanh(p.coil_turns * ops.fabs(current_A) / p.saturation_ampere_turns)
+    return p.coil_inductance_H + p.coil_turns ** 2 * p.gap_area_m2 * p.gap_field_saturation_T \
+        / p.saturation_ampere_turns * (1.0 - knee * knee)
+
+
+def ripple_amplitude_A(alpha, resistance_ohm, p: ActuatorParameters, pwm_frequency_Hz: float, ops,
+                       inductance_H=None):
     """Peak-to-peak PWM current ripple of an R–L load with freewheeling off-time [A].
 
     ΔI = (V/R)(1 − e^(−αT/τ))(1 − e^(−(1−α)T/τ))/(1 − e^(−T/τ)), T = 1/f, τ = L/R
     (steady periodic solution of the two linear segments).
     """
-    period_over_tau = resistance_ohm / (p.coil_inductance_H * pwm_frequency_Hz)
+    inductance = p.coil_inductance_H if inductance_H is None else inductance_H
+    period_over_tau = resistance_ohm / (inductance * pwm_frequency_Hz)
     on = 1.0 - ops.exp(-alpha * period_over_tau)
     off = 1.0 - ops.exp(-(1.0 - alpha) * period_over_tau)
     return p.supply_voltage_V / resistance_ohm * on * off / (1.0 - ops.exp(-period_over_tau))
@@ -161,6 +182,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
             omega = nominal_omega * (1.0 + p.drive_speed_ripple_share * ops.sin(angle))
         resistance = p.coil_resistance_20C_ohm * (
             1.0 + p.copper_temperature_coefficient_1_K * ((coil_C if thermal else p.ambient_temperature_C) - 20.0))
+        inductance = coil_inductance_H(current, p, mechanisms, ops)  # at the period's start: semi-implicit
         if drive.switching:
             voltage = p.supply_voltage_V * _on_fraction(phase, alpha, step_phase, ops)
             advanced = phase + step_phase
@@ -168,9 +190,9 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
             dither = 0.0
         else:
             voltage = p.supply_voltage_V * alpha
-            dither = 0.5 * ripple_amplitude_A(alpha, resistance, p, drive.pwm_frequency_Hz, ops)
+            dither = 0.5 * ripple_amplitude_A(alpha, resistance, p, drive.pwm_frequency_Hz, ops, inductance)
         previous = magnetizing
-        decay = ops.exp(-h * resistance / p.coil_inductance_H)
+        decay = ops.exp(-h * resistance / inductance)
         current = current * decay + voltage / resistance * (1.0 - decay)
         if "field_lag" in mechanisms:
             lag = ops.exp(-h / p.eddy_time_s)
