@@ -36,9 +36,11 @@ from bio2haptic.control.hhc import load_hhc_parameters
 
 FITTED = ("eddy_time_s", "sensor_delay_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm", "runout_torque_share",
           "seal_ripple_Nmm")
-START = (0.025, 0.004, 100.0, 1.0, 0.02, 2.0)
-LOW = (1e-3, 0.0, 5.0, 0.05, 0.0, 0.0)
-HIGH = (0.1, 0.03, 1000.0, 10.0, 0.2, 20.0)
+# eddy_time_s is held to the 3-20 ms derived for 3-5 mm steel sections (mu0*mur*sigma*l^2/pi^2): the
+# slow part of the response is the coil's own flux linkage (flux_inductance), not a fitted lag
+START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0)
+LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0)
+HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0)
 
 
 def main() -> None:
