@@ -5,7 +5,8 @@
 Prints the coil and housing temperature rise, the span factor g_ff over time, the
 tracking RMSE in the first and the last 10 minutes, and the speed of the compiled closed
 loop (simulated time / wall time), measured beside a plain Python loop of the same model
-on the first 20 s (the two must agree to 1e-9 in duty).
+on the first 20 s (the two must agree to 1e-9 in duty). The same speed check is then run on
+the calibrated twin (mrf_knob_calibrated) with every rig mechanism of the plant switched on.
 """
 
 from __future__ import annotations
@@ -16,18 +17,47 @@ import time
 import numpy as np
 
 from bio2haptic.actuator.parameters import load_actuator_parameters
-from bio2haptic.actuator.plant import ActuatorModel
+from bio2haptic.actuator.plant import ActuatorModel, load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
 from bio2haptic.identify import identify_tables, model_sweeps
 from bio2haptic.loop import ClosedLoop, make_controller
 
 DT = 1e-3
 BLOCK_S = 60.0
+RIG_MECHANISMS = ("shaft_ripple", "drive_speed_ripple", "sensor_delay", "driver_dead_time", "duty_quantisation",
+                  "flux_inductance")
 
 
 def reference(t_s: np.ndarray) -> np.ndarray:
     """Periodic reference: 150 ± 100 N·mm at 0.5 Hz."""
     return 150.0 + 100.0 * np.sin(2 * np.pi * 0.5 * t_s)
+
+
+def speed(loop: ClosedLoop, omega_rad_s: float, check_s: float = 20.0, run_s: float = 600.0):
+    """(compiled x real time, plain Python x real time, max duty difference over check_s)."""
+    check_t = np.arange(0.0, check_s, DT)
+    started = time.perf_counter()
+    plain = loop.simulate(reference(check_t), omega_rad_s, seed=11, engine="python")
+    plain_rate = check_t.size * DT / (time.perf_counter() - started)
+    fast = loop.simulate(reference(check_t), omega_rad_s, seed=11, engine="compiled")
+    agreement = float(np.max(np.abs(fast.alpha - plain.alpha)))
+    t = np.arange(0.0, run_s, DT)
+    started = time.perf_counter()
+    loop.simulate(reference(t), omega_rad_s, seed=11, engine="compiled")
+    return run_s / (time.perf_counter() - started), plain_rate, agreement
+
+
+def rig_speed() -> None:
+    """The speed check on the calibrated twin with every rig mechanism on."""
+    twin = load_actuator_model("mrf_knob_calibrated")
+    plant = ActuatorModel(twin.parameters, mechanisms=twin.mechanisms | set(RIG_MECHANISMS))
+    parameters = load_hhc_parameters().values
+    omega = plant.parameters.drive_speed_rad_s
+    tables = identify_tables(model_sweeps(plant, omega_rad_s=omega), torque_min_Nmm=parameters.torque_min_Nmm)
+    compiled, plain, agreement = speed(ClosedLoop(make_controller("hhc", parameters, tables), plant), omega)
+    print(f"\nrig twin (mrf_knob_calibrated, on: {', '.join(sorted(plant.mechanisms))}):")
+    print(f"speed: compiled loop {compiled:8.0f}x real time (600 s); plain Python loop {plain:6.1f}x real time; "
+          f"ratio {compiled / plain:.0f}x; duty agreement over 20 s {agreement:.1e}")
 
 
 def main() -> None:
@@ -78,6 +108,7 @@ def main() -> None:
           f"C compiled: {loop.compiled.compiled})")
     print(f"       plain Python loop {plain_rate * DT:6.1f}x real time; ratio {simulated / wall / (plain_rate * DT):.0f}x; "
           f"duty agreement over 20 s {agreement:.1e}")
+    rig_speed()
 
 
 if __name__ == "__main__":

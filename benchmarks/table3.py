@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from bio2haptic import table3
 from bio2haptic.actuator.parameters import load_actuator_parameters
 from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
+from kernel.validation import ParameterError
 
 NAMES = ("PID", "FF-PI", "HHC")
 
@@ -115,9 +117,13 @@ def ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
     nominal = load_actuator_parameters("mrf_knob").values
     fitted = ("eddy_time_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm")
     variants = {"calibrated": base}
-    for mechanism in ("shaft_ripple", "drive_speed_ripple", "sensor_delay"):
+    for mechanism in ("flux_inductance", "shaft_ripple", "drive_speed_ripple", "sensor_delay"):
         if mechanism in base.mechanisms:
             variants[f"-{mechanism}"] = dataclasses.replace(base, mechanisms=base.mechanisms - {mechanism})
+    if "flux_inductance" in base.mechanisms:  # the earlier twin: a constant inductance and a fitted 64.7 ms field lag
+        variants["-flux_ind., lag 64.7ms"] = dataclasses.replace(
+            base, mechanisms=base.mechanisms - {"flux_inductance"},
+            parameters=dataclasses.replace(base.parameters, eddy_time_s=0.0647))
     for name in fitted:
         variants[f"nominal {name}"] = dataclasses.replace(
             base, parameters=dataclasses.replace(base.parameters, **{name: getattr(nominal, name)}))
@@ -188,6 +194,11 @@ def sensitivity(actuator: str, hhc, seed: int) -> None:
         print(f"  tau_c {key!s:<10} within {s.matched}/27, held out {s.held_out_matched}/17, sign {s.sign_matches}/9")
 
 
+def _fail(error: Exception) -> None:
+    print(f"table3: error: {error}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--actuator", default="mrf_knob", help="parameter set name or TOML path (mrf_knob, "
@@ -204,7 +215,10 @@ def main() -> None:
     started = time.perf_counter()
     tuning = args.tuning or ("optimised" if args.actuator == "mrf_knob" else "simc")
     hhc = load_hhc_parameters().values
-    plant = load_actuator_model(args.actuator)
+    try:  # a missing or out-of-range parameter set: one line and exit code 2, as the CLI does
+        plant = load_actuator_model(args.actuator)
+    except (ParameterError, OSError) as error:
+        _fail(error)
     result = table3.evaluate(plant, hhc, seed=args.seed, tuning=tuning)
     print(f"Table III on the twin ({args.actuator}, {plant.pwm_frequency_Hz:g} Hz PWM, shaft at "
           f"{plant.parameters.drive_speed_rad_s:.3g} rad/s, seed {args.seed}, baselines tuned: {tuning}) "
