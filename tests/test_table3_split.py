@@ -34,3 +34,27 @@ def test_sign_of_hhc_vs_pid_flips_when_hhc_loses():
     cells[(metric, "hhc")] = 2.0 * cells[(metric, "pid")]
     assert not table3.hhc_vs_pid_sign_matches(cells, metric)
     assert table3.score(cells).sign_matches == 8
+
+
+@pytest.mark.parametrize("edit", ["missing", "out of range"])
+def test_table3_with_a_bad_parameter_set_fails_with_one_line(tmp_path, edit):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bio2haptic.actuator.parameters import resolve
+
+    root = Path(__file__).resolve().parents[1]
+    lines = resolve("mrf_knob_calibrated").read_text(encoding="utf-8").splitlines()
+    if edit == "missing":
+        lines = [line for line in lines if not line.startswith("eddy_time_s = 0")]
+    else:
+        lines = [("eddy_time_s = 5.0" if line.startswith("eddy_time_s = 0") else line) for line in lines]
+    bad = tmp_path / "twin.toml"
+    bad.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    done = subprocess.run([sys.executable, str(root / "benchmarks" / "table3.py"), "--actuator", str(bad)],
+                          capture_output=True, text=True, cwd=root, env={"PYTHONPATH": str(root), "PATH": ""},
+                          timeout=120)
+    assert done.returncode == 2
+    assert done.stdout == "" and len(done.stderr.strip().splitlines()) == 1
+    assert "eddy" in done.stderr and ("missing" in done.stderr or "(0, 1]" in done.stderr)
