@@ -1,6 +1,6 @@
 """Calibrate the rig mechanisms of the knob's twin on the calibration cells of Table III.
 
-    python benchmarks/calibrate_twin.py [--evaluations 150] [--out calibration.json]
+    python benchmarks/calibrate_twin.py [--evaluations 150] [--out calibration.json] [--fit-tuning]
 
 Calibration cells: the square-wave rows (RMSE, response time, overshoot, undershoot,
 steady-state RMSE) of PID and FF-PI, 10 of the 27 (``bio2haptic.table3.CALIBRATION``). Every
@@ -16,6 +16,9 @@ the drive's speed ripple, and the baselines' tuning procedure (SIMC from a step 
 ``bio2haptic.tuning``), so the fit never sees a held-out cell. The loss is the mean squared
 log-ratio twin/paper over the calibration cells; the search is Nelder–Mead over the log
 of the parameters from the start below. Prints the result and, with ``--out``, writes it.
+
+``--fit-tuning`` also fits how hard the baselines were tuned (SIMC τ_c/θ of PID and of FF-PI;
+the paper says only "a tuned PID"), still on the calibration cells only.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ FITTED = ("eddy_time_s", "sensor_delay_s", "sensor_bandwidth_Hz", "sensor_noise_
 START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0)
 LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0)
 HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0)
+# with --fit-tuning: the baselines' SIMC closed-loop time tau_c as a multiple of the step test's theta
+TUNING = ("pid_tau_c_over_theta", "ffpi_tau_c_over_theta")
+TUNING_START, TUNING_LOW, TUNING_HIGH = (1.0, 1.0), (0.1, 0.1), (10.0, 10.0)
 
 
 def main() -> None:
@@ -48,29 +54,46 @@ def main() -> None:
     parser.add_argument("--evaluations", type=int, default=150)
     parser.add_argument("--actuator", default="mrf_knob_calibrated", help="the set whose fixed values are used")
     parser.add_argument("--out", help="write the fitted values and the loss as JSON")
+    parser.add_argument("--fit-tuning", action="store_true",
+                        help="also fit each baseline's SIMC closed-loop time (tau_c/theta): how hard the rig's "
+                             "'tuned PID' and FF-PI were tuned is not published")
     args = parser.parse_args()
     started = time.perf_counter()
     model = load_actuator_model(args.actuator)
     hhc = load_hhc_parameters().values
     history = []
 
+    fitted = FITTED + (TUNING if args.fit_tuning else ())
+    start_values = START + (TUNING_START if args.fit_tuning else ())
+    low_values = LOW + (TUNING_LOW if args.fit_tuning else ())
+    high_values = HIGH + (TUNING_HIGH if args.fit_tuning else ())
+
     def values_of(x):
         return {name: float(np.clip(math.exp(v), low, high)) if name != "sensor_delay_s"
-                else float(np.clip(v, low, high)) for name, v, low, high in zip(FITTED, x, LOW, HIGH)}
+                else float(np.clip(v, low, high)) for name, v, low, high in zip(fitted, x, low_values, high_values)}
 
     def loss(x):
         values = values_of(x)
+        factors = {name.split("_")[0]: values.pop(name) for name in TUNING if name in values}
         try:
             plant = dataclasses.replace(model, parameters=dataclasses.replace(model.parameters, **values))
-            result = table3.evaluate(plant, hhc, controllers=("pid", "ffpi"), only_squares=True)
+            result = table3.evaluate(plant, hhc, controllers=("pid", "ffpi"), only_squares=True,
+                                     closed_loop_factors=factors)
+            values.update({f"{name}_tau_c_over_theta": value for name, value in factors.items()})
         except ValueError:
             return 1e3
         value = table3.calibration_loss(result.cells)
         history.append((value, values))
         return value
 
-    start = [math.log(v) if name != "sensor_delay_s" else v for name, v in zip(FITTED, START)]
-    minimize(loss, start, method="Nelder-Mead", options={"maxfev": args.evaluations, "xatol": 1e-3, "fatol": 1e-4})
+    start = [math.log(v) if name != "sensor_delay_s" else v for name, v in zip(fitted, start_values)]
+    options = {"maxfev": args.evaluations, "xatol": 1e-3, "fatol": 1e-4}
+    if args.fit_tuning:
+        # the first simplex steps every value by a factor 1.35 (log) and the delay by 1 ms; scipy's default
+        # 5 % step would leave the tuning factors, whose log starts at 0, almost where they start
+        steps = [1e-3 if name == "sensor_delay_s" else 0.3 for name in fitted]
+        options["initial_simplex"] = np.vstack([start, np.asarray(start) + np.diag(steps)])
+    minimize(loss, start, method="Nelder-Mead", options=options)
     best = min(history, key=lambda item: item[0])
     print(f"calibration loss (mean squared log-ratio over {len(table3.CALIBRATION)} cells): "
           f"start {history[0][0]:.4f}, best {best[0]:.4f} after {len(history)} evaluations")

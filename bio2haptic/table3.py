@@ -90,11 +90,17 @@ class Table3:
 
 
 def baseline_gains(plant: ActuatorModel, parameters: HHCParameters, tables, tuning: str, *,
-                   closed_loop_time_s: float | None = None) -> dict:
-    """PID and FF-PI gains by the named tuning procedure (see the module docstring)."""
+                   closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None) -> dict:
+    """PID and FF-PI gains by the named tuning procedure (see the module docstring).
+
+    ``closed_loop_factors`` (SIMC only): τ_c of each baseline as a multiple of the step test's θ.
+    """
     if tuning == "simc":
         model = step_test(plant)
-        return {name: simc_gains(name, model, closed_loop_time_s=closed_loop_time_s) for name in ("pid", "ffpi")}
+        theta = max(model.dead_time_s, 1e-3)
+        factors = closed_loop_factors or {}
+        return {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
+                                 else closed_loop_time_s) for name in ("pid", "ffpi")}
     if tuning == "optimised":
         return {name: tune(name, plant, parameters, tables).gains for name in ("pid", "ffpi")}
     raise ValueError(f"tuning must be one of {list(TUNINGS)}, got {tuning!r}")
@@ -102,7 +108,8 @@ def baseline_gains(plant: ActuatorModel, parameters: HHCParameters, tables, tuni
 
 def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, tuning: str = "simc",
              gains: dict | None = None, controllers=CONTROLLERS, only_squares: bool = False,
-             closed_loop_time_s: float | None = None, hhc_parameters: HHCParameters | None = None) -> Table3:
+             closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None,
+             hhc_parameters: HHCParameters | None = None) -> Table3:
     """Run the controllers on ``plant`` and compute the Table III cells.
 
     ``only_squares`` runs only the square-wave references (the calibration rows);
@@ -111,7 +118,8 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
     tables = identify_tables(model_sweeps(plant, omega_rad_s=plant.parameters.drive_speed_rad_s),
                              torque_min_Nmm=parameters.torque_min_Nmm, source="model sweeps")
     if gains is None:
-        gains = baseline_gains(plant, parameters, tables, tuning, closed_loop_time_s=closed_loop_time_s)
+        gains = baseline_gains(plant, parameters, tables, tuning, closed_loop_time_s=closed_loop_time_s,
+                               closed_loop_factors=closed_loop_factors)
     refs = references(plant.dt_s)
     phases, puncture_s = refs.pop("_phases"), refs.pop("_puncture_s")
     if only_squares:

@@ -58,3 +58,16 @@ def test_table3_with_a_bad_parameter_set_fails_with_one_line(tmp_path, edit):
     assert done.returncode == 2
     assert done.stdout == "" and len(done.stderr.strip().splitlines()) == 1
     assert "eddy" in done.stderr and ("missing" in done.stderr or "(0, 1]" in done.stderr)
+
+
+def test_closed_loop_factors_set_each_baselines_simc_time_in_multiples_of_theta():
+    from bio2haptic.actuator.plant import load_actuator_model
+    from bio2haptic.tuning import simc_gains, step_test
+
+    plant = load_actuator_model("mrf_knob_calibrated")
+    theta = max(step_test(plant).dead_time_s, 1e-3)
+    gains = table3.baseline_gains(plant, None, None, "simc", closed_loop_factors={"pid": 2.0})
+    model = step_test(plant)
+    assert gains["pid"] == simc_gains("pid", model, closed_loop_time_s=2.0 * theta)
+    assert gains["ffpi"] == simc_gains("ffpi", model)  # no factor: SIMC's tau_c = theta
+    assert gains["pid"].proportional_per_Nmm < simc_gains("pid", model).proportional_per_Nmm
