@@ -124,6 +124,9 @@ def test_flux_inductance_is_the_gap_flux_linkage_and_leaves_the_static_torque_al
     on = frozenset({"flux_inductance", "magnetic_saturation"})
     assert coil_inductance_H(0.0, knob, on, PythonMath) == pytest.approx(unsaturated, rel=1e-12)
     assert coil_inductance_H(0.0, knob, frozenset(), PythonMath) == knob.coil_inductance_H
+    assert coil_inductance_H(0.8, knob, on, PythonMath) < 0.2 * unsaturated  # saturated: sech²(1.9) = 0.09
+    linear = frozenset({"flux_inductance"})  # a linear field gives a constant inductance
+    assert coil_inductance_H(0.8, knob, linear, PythonMath) == pytest.approx(unsaturated, rel=1e-12)
     # a small duty keeps N·i/Θ_s below 0.05: the current is first order with τ = L(0)/R at 1e-3 accuracy
     model = ActuatorModel(knob, mechanisms=on)
     run = model.simulate(np.full(1500, 0.01), seed=None)

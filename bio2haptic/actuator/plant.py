@@ -80,7 +80,8 @@ CATALOGUE = Catalogue("actuator", [
               source="seed paper: 40 MHz FPGA clock, 10 kHz carrier"),
     Mechanism("flux_inductance", "the coil's inductance is its flux linkage through the gaps, "
               "L(i) = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s): slow at low current, fast in saturation",
-              diagnosable=False, source="Faraday's law on the model's own gap field B_s·tanh(N·i/Θ_s), area π(r_o² − r_i²)"),
+              diagnosable=False,
+              source="Faraday's law on the model's own gap field B_s·tanh(N·i/Θ_s), area π(r_o² − r_i²)"),
 ])
 MECHANISMS = CATALOGUE.names
 DEFAULT_MECHANISMS = CATALOGUE.nominal
@@ -117,13 +118,16 @@ def coil_inductance_H(current_A, p: ActuatorParameters, mechanisms: frozenset, o
     """The coil's incremental inductance [H].
 
     Without ``flux_inductance``, the constant ``coil_inductance_H``. With it, the flux linkage
-    λ = L_0·i + N·A·B(i) with the gap field of ``magnetic_saturation``, B = B_s·tanh(N·i/Θ_s),
+    λ = L_0·i + N·A·B(i) with the gap field of ``magnetic_saturation``, B = B_s·tanh(N·i/Θ_s)
+    (the plant's field is driven by the lagged, hysteretic current; the coil's flux by i itself),
     through the disk face A = π(r_o² − r_i²): dλ/di = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s)
     (``coil_inductance_H`` is then L_0, the flux that does not cross the gaps).
     """
     if "flux_inductance" not in mechanisms:
         return p.coil_inductance_H
-    knee = ops.tanh(p.coil_turns * ops.fabs(current_A) / p.saturation_ampere_turns)
+    # without magnetic_saturation the field is linear in N·i and so is the flux linkage
+    knee = ops.tanh(p.coil_turns * ops.fabs(current_A) / p.saturation_ampere_turns) \
+        if "magnetic_saturation" in mechanisms else 0.0
     return p.coil_inductance_H + p.coil_turns ** 2 * p.gap_area_m2 * p.gap_field_saturation_T \
         / p.saturation_ampere_turns * (1.0 - knee * knee)
 
