@@ -154,6 +154,9 @@ def hhc_ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
         "eta_ff = 1, eta_hys = 1": dataclasses.replace(hhc, feedforward_scale=1.0, hysteresis_scale=1.0),
         "feedforward + PI only": dataclasses.replace(hhc, feedforward_scale=1.0, hysteresis_scale=0.0, smc_gain=0.0,
                                                      span_gain=0.0),
+        # another reading of Table II: eps_T = 2 N mm per second (2e-3 N mm a sample), so the branch follows a
+        # sinusoid; the quasi-steady gate kappa_T*eps_T tightens with it
+        "eps_T per second": dataclasses.replace(hhc, branch_deadband_Nmm=hhc.branch_deadband_Nmm * hhc.sample_time_s),
     }
     reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning)
     print("\nHHC layer ablation (Algorithm 1 with one layer changed; PID of the same run for the sign)")
