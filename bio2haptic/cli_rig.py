@@ -86,6 +86,7 @@ def _stream(args: argparse.Namespace) -> int:
     from .knob import load_knob
     from .rig import protocol
     from .rig.client import check_record_path, stream
+    from .rig.realtime import real_time_priority
 
     key = load_key(args)
     protocol.parse_url(args.rig)
@@ -104,6 +105,10 @@ def _stream(args: argparse.Namespace) -> int:
         raise SystemExit(143)
 
     previous = signal.signal(signal.SIGTERM, terminate)
+    # the host must keep the rig's 30 ms lead at 1 kHz: real-time scheduling where the OS grants it
+    if not real_time_priority():
+        print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
+              "the stream", file=sys.stderr)
     try:
         result = stream(reference.torque_Nmm, args.rig, key, args.record)
     finally:

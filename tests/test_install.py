@@ -17,6 +17,7 @@ import signal
 import site
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -184,7 +185,7 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
                                       text=True, timeout=600)
                 # a stream a loaded test machine starves (the rig's watchdog ends it) is tried again, as a
                 # user would; its recording is removed first, since stream refuses to overwrite it
-                if done.returncode != 1 or "stopped sending telemetry" not in done.stderr:
+                if done.returncode != 1 or "stopped sending telemetry" not in done.stderr or attempt == 2:
                     break
                 (folder / line.split("--record ")[1].split()[0]).unlink()
             if done.returncode != 0:
@@ -204,6 +205,7 @@ def _serve_and_stop(line: str, folder: Path, environment: dict) -> list[str]:
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         first = server.stdout.readline()
+        time.sleep(2.0)  # serving: its event loop answers Ctrl-C from now on
         server.send_signal(signal.SIGINT)
         server.wait(timeout=60)
     finally:
@@ -211,7 +213,7 @@ def _serve_and_stop(line: str, folder: Path, environment: dict) -> list[str]:
             server.kill()
             server.wait()
         server.stdout.close()
-    if "http://" not in first or server.returncode not in (0, 130):
+    if "http://" not in first or server.returncode not in (0, 130, -signal.SIGINT):
         return [f"{line}\n  exit {server.returncode}: {first.strip()[-600:]}"]
     return []
 
