@@ -1,6 +1,6 @@
 """The diagnosis on recordings its own models did not make: independent needle and infusion generators.
 
-    python benchmarks/diagnose_independent.py [--kind needle|infusion] [--cases N] [--workers 2] [--save results.csv]
+    python benchmarks/diagnose_independent.py [--kind needle|infusion] [--cases N] [--skip N] [--workers 2] [--save results.csv]
 
 ``--kind needle`` (default): null recordings of the Okamura-type generator
 (``benchmarks/independent_needle.py``), diagnosed with interleaved held-out blocks; prints the
@@ -98,13 +98,15 @@ def main() -> None:
     parser.add_argument("--kind", choices=("needle", "infusion"), default="needle")
     parser.add_argument("--cases", type=int, default=None,
                         help="needle: null recordings (20); infusion: the first N of the fixed list (all 24)")
+    parser.add_argument("--skip", type=int, default=0, metavar="N",
+                        help="infusion: leave out the first N cases of the list (8 nulls come first)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster")
     parser.add_argument("--save")
     args = parser.parse_args()
     if args.kind == "needle":
         work, run = null_set(args.cases or 20), run_needle
     else:
-        work, run = independent_infusion.case_set()[:args.cases], run_infusion
+        work, run = independent_infusion.case_set()[:args.cases][args.skip:], run_infusion
     started = time.perf_counter()
     results = []
     with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \

@@ -94,3 +94,26 @@ def test_needle_base_nests_the_forms_without_viscous_branches_and_with_a_fixed_r
     # the bounds span the brain set and a liver an order of magnitude stronger, and beyond
     assert free["friction_N_m"].low <= 0.15 / 10 and free["friction_N_m"].high >= 40.0 * 10
     assert free["rupture_force_N"].low <= 0.03 / 10 and free["rupture_force_N"].high >= 1.5 * 10
+
+
+def test_a_backflow_candidate_reaches_its_truth_from_a_refit_that_absorbed_it(white_matter):
+    """Opening 1000 Pa, conductance 1e-13 (the set has 2000 Pa, 2e-14), Q = 1e-10 m^3/s, noise 10 Pa.
+
+    The nominal refit absorbs part of the leak (measured: κ 5.4e-17, E 3.0 kPa, M 16.5); one
+    parameter at a time the candidate's scan settled on the smallest conductance, where the
+    opening has no gradient, and stayed at the nominal RMSE (86 Pa). The joint grid over the
+    leak's two parameters reaches the noise.
+    """
+    truth = dataclasses.replace(white_matter, backflow_opening_Pa=1000.0, backflow_conductance_m3_Pa_s=1e-13)
+    t = np.arange(0.0, 1200.0, 2.0)
+    schedule = FlowSchedule.constant(1e-10, 600.0, 600.0)
+    clean = InfusionModel(truth, mechanisms=DEFAULT_MECHANISMS | {"backflow"}).solve(schedule, t).measured_pressure_Pa
+    noisy = clean + np.random.default_rng(0).normal(0.0, 10.0, t.size)
+    recording = check_recording(pd.DataFrame({"t_s": t, "Q_m3_s": schedule.flow_at(t), "p_Pa": noisy}))
+    subject = InfusionSubject(white_matter)
+    absorbed = {"permeability_m2": 5.36e-17, "youngs_modulus_Pa": 3030.0, "strain_coefficient_M": 16.5}
+    fit = Problem(subject, recording, None).fit(DEFAULT_MECHANISMS | {"backflow"}, absorbed,
+                                                subject.candidate_evaluations, hold=True)
+    assert fit.rmse_fit < 15.0 and fit.rmse_holdout < 15.0  # noise 10 Pa plus the coarse grid
+    assert fit.values["backflow_opening_Pa"] == pytest.approx(1000.0, rel=0.3)
+    assert fit.values["backflow_conductance_m3_Pa_s"] == pytest.approx(1e-13, rel=0.5)

@@ -372,7 +372,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         if mechanism in nominal or misfit:
             continue
         say(f"trying {mechanism}")
-        fits = [problem.fit(nominal | {mechanism}, start, CANDIDATE_EVALUATIONS, hold=True) for start in starts]
+        budget = getattr(subject, "candidate_evaluations", CANDIDATE_EVALUATIONS)
+        fits = [problem.fit(nominal | {mechanism}, start, budget, hold=True) for start in starts]
         fitted.append(min(fits, key=lambda model: model.rmse_fit))
     noise = _noise([baseline, *fitted])
     nominal_names = {item.name for item in free_parameters(subject, nominal)}

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import itertools
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -25,6 +27,8 @@ EXPLORE_UNITS = (0.1, 0.3, 0.5, 0.7, 0.9)  # places in a new parameter's range t
 FINITE_STEP = 1e-2  # of a parameter's (log) range: a step that spans the roughness of event-driven costs
 EVENT_SHARE = 0.7  # of a nominal refit's simulations spent on the events and shape (see Problem.fit)
 RESTARTS = 4  # least-squares runs, each from the last one's best point
+JOINT_MAX = 2  # new parameters of one mechanism scanned jointly (EXPLORE_UNITS on each: 25 points for two)
+DISTINCT_COST = 0.02  # costs closer than this (relative) are one basin: the mechanism does about nothing
 
 
 @dataclass
@@ -236,22 +240,58 @@ class Problem:
             ranked = [trials[i] for i in order if np.isfinite(costs[i])]
             values.update(trials[int(order[0])])
         # The parameters the start does not give (a new mechanism's) get a coarse scan over
-        # their range first, one at a time, so the local fit starts in the right basin.
+        # their range first, one at a time, so the local fit starts in the right basin. A
+        # subject with ``joint_explore`` scans a mechanism's new parameters (up to two) on a
+        # joint grid instead: a leak's conductance and opening pressure act only together, and
+        # one at a time the scan settles on "no leak", where the opening has no gradient.
+        nominal_names = {item.name for item in self.subject.free_nominal}
+        nominal_names |= {item.name for name in self.subject.catalogue.nominal
+                          for item in self.subject.free_mechanism.get(name, ())}
+        grid_items = [item for item in smooth if item.name not in start and item.name not in scanned
+                      and item.name not in nominal_names] if getattr(self.subject, "joint_explore", False) else []
+        if len(grid_items) > JOINT_MAX:
+            grid_items = []
         for item in smooth:
-            if item.name in start or item.name in scanned:
+            if item.name in start or item.name in scanned or item in grid_items:
                 continue
             options = [values[item.name]] + [from_unit(item, x) for x in EXPLORE_UNITS]
             costs = [cost(dict(values, **{item.name: option})) for option in options]
             values[item.name] = float(options[int(np.argmin(costs))])
-        # Multi-start: the best few points of the last joint scan are each refined on a share of
-        # the budget, and the best result then goes on with what is left.
+        grid_starts = []
+        if grid_items:
+            trials = [{item.name: from_unit(item, x) for item, x in zip(grid_items, point)}
+                      for point in itertools.product(EXPLORE_UNITS, repeat=len(grid_items))]
+            levels = [point[0] for point in itertools.product(EXPLORE_UNITS, repeat=len(grid_items))]
+            costs = np.array([cost(dict(values, **trial)) for trial in trials])
+            # Two starts: the best point with the first new parameter in the lower part of its range
+            # and the best in the upper part (a small leak and a large one), neither in the basin of
+            # the model without the mechanism, where the new parameters have no gradient. A
+            # mechanism that is not in the recording then fits worse than the refit and just loses.
+            owner = {name for name, items in self.subject.free_mechanism.items()
+                     if any(item.name == grid_items[0].name for item in items)}
+            without = self.simulate(values, frozenset(mechanisms) - owner)
+            error = None if without is None else self._error(without, mask)
+            basin = _basin(np.inf if error is None else float(error @ error))
+            for upper in (False, True):
+                inside = [i for i in np.argsort(costs) if (levels[i] > 0.5) == upper and np.isfinite(costs[i])
+                          and _basin(costs[i]) != basin]
+                if inside:
+                    grid_starts.append(dict(values, **trials[inside[0]]))
+        # Multi-start: the best few points of the last joint scan (or of the new parameters'
+        # grid) are each refined on a share of the budget, and the best result then goes on with
+        # what is left.
         starts = [values]
         if not start and getattr(self.subject, "starts", 1) > 1 and len(ranked) > 1:
             starts = [values] + [dict(values, **point) for point in ranked[1:self.subject.starts]]
+        elif grid_starts:
+            starts = grid_starts
         if len(starts) > 1:
-            share = max(1, total // (2 * len(starts)))
+            # a grid start far from the refit needs a few iterations before it shows its basin
+            share = max(1, total // (2 * len(starts) if ranked else len(starts) + 1))
             results = [solve(point, share) for point in starts]
             _, values = min(results, key=lambda result: result[0])
+        elif grid_starts:
+            values = grid_starts[0]
         _, values = solve(values, max(1, total - evaluations))
         return self._model(frozenset(mechanisms), values, evaluations)
 
@@ -275,6 +315,11 @@ class Problem:
                 held = error - np.mean(error)
         rmse_holdout = float(np.sqrt(np.mean(held**2)))
         return Model(mechanisms, values, offset, prediction, rmse_fit, rmse_holdout, held, evaluations, gain)
+
+
+def _basin(cost: float) -> float:
+    """Costs within :data:`DISTINCT_COST` of each other fall in one bin: one basin of the fit."""
+    return float(np.round(np.log(max(cost, 1e-300)) / DISTINCT_COST)) if np.isfinite(cost) else np.inf
 
 
 def _range(free, name):

@@ -122,6 +122,8 @@ class InfusionSubject(Subject):
     kind = "infusion"  # base formulation: linear Darcy, rigid cavity
     free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5))
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
+    joint_explore = True  # a candidate's new parameters scanned on a joint grid (fit.Problem._fit)
+    candidate_evaluations = 120  # the grid's three starts share them (engine.CANDIDATE_EVALUATIONS: 60)
 
     def __init__(self, parameters: InfusionParameters | None = None):
         self.parameters = parameters or load_parameter_set("brain_white_matter", InfusionParameters).values
