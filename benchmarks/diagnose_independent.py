@@ -67,9 +67,10 @@ def run_infusion(case: independent_infusion.Case) -> dict:
 def infusion_scores(frame: pd.DataFrame) -> dict:
     effects, nulls = frame[frame.answer != "none"], frame[frame.answer == "none"]
     strong = effects[effects.snr >= 2.0]
+    named = ~nulls.verdict.isin(["none", "unexplained", "nominal_misfit"])  # a mechanism named on a null
     return {"cases": len(frame), "top1_snr_ge_2": strong.correct.mean(), "strong_cases": len(strong),
-            "false_naming_null": (nulls.verdict != "none").mean() if len(nulls) else float("nan"),
-            "nulls_named": int((~nulls.verdict.isin(["none", "unexplained", "nominal_misfit"])).sum()),
+            "false_naming_null": named.mean() if len(nulls) else float("nan"), "nulls_named": int(named.sum()),
+            "nulls_answered_none": int((nulls.verdict == "none").sum()),
             "effects_answered_none": int((effects.verdict == "none").sum()),
             "median_iou": effects.iou.median(), "median_holdout_ratio": effects.holdout_ratio.median(),
             "median_seconds": frame.seconds.median()}

@@ -30,7 +30,7 @@ def test_steady_linear_darcy_pressure_is_the_closed_form():
     tissue = generator.Tissue(strain_coefficient_M=0.0, **BRAIN)
     flow = 1e-10
     closed = flow * tissue.fluid_viscosity_Pa_s / (4 * np.pi * tissue.permeability_m2) * (1 / 0.5e-3 - 1 / 30e-3)
-    pressure = generator.solve(tissue, generator.Effects(), LONG_S, [0.0], [flow])
+    pressure = generator.solve(tissue, generator.Effects(), LONG_S, [0.0], [flow], cells=80)
     assert pressure[-1] == pytest.approx(closed, rel=2e-3)
     assert pressure[-2] == pytest.approx(pressure[-1], rel=1e-6)  # it is the steady state
     # after 3 hours still rising, below the rigid-wall solution p_ss·(1 − erfcx(√(ct)/a)) (Carslaw & Jaeger
@@ -45,7 +45,7 @@ def test_steady_linear_darcy_pressure_is_the_closed_form():
 def test_steady_pressure_with_exponential_permeability_is_the_kirchhoff_closed_form():
     """κ = κ0·exp(M·p/H): p(a) = (H/M)·ln(1 + M·p_lin/H) (REFERENCES: Kirchhoff transform)."""
     tissue = generator.Tissue(strain_coefficient_M=10.0, **BRAIN)
-    pressure = generator.solve(tissue, generator.Effects(), LONG_S, [0.0], [1e-10])
+    pressure = generator.solve(tissue, generator.Effects(), LONG_S, [0.0], [1e-10], cells=80)
     assert pressure[-1] == pytest.approx(tissue.steady_tip_pressure_Pa(1e-10), rel=1e-4)
     assert pressure[-1] == pytest.approx(2493.2, rel=1e-3)  # docs/infusion-model.md: 2.49 kPa at 1e-10 m^3/s
 
