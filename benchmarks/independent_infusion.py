@@ -1,6 +1,6 @@
 """Infusion recordings made without the project's models: an independent method-of-lines generator.
 
-Written from the published formulation only, with numpy and scipy; it imports nothing from
+Written from the published formulation only, with numpy, scipy and pandas; it imports nothing from
 ``bio2haptic`` or ``tissue_models``. The physics is the spherical poroelastic cavity problem
 (Basser 1992, Microvasc Res 44:143; Smith & García 2009, J Biomech 42:2017): tissue
 dilatation e = p/H, H = E(1−ν)/((1+ν)(1−2ν)), Darcy flow with κ = κ0·exp(M·e) (Lai & Mow
@@ -8,7 +8,7 @@ dilatation e = p/H, H = E(1−ν)/((1+ν)(1−2ν)), Darcy flow with κ = κ0·e
 πa³/G, G = E/(2(1+ν)) (Lamé), drained at r = b. The discretisation differs from the
 library's finite volumes with Kirchhoff fluxes: finite differences on a grid uniform in
 s = ln(r/a), where the PDE reads (1/H)·∂p/∂t = r⁻³·∂s(r·(κ/μ)·∂s p), face permeability at
-the mean face pressure, a one-sided second-order flux at the cavity, scipy's BDF.
+the mean strain of its two nodes, a one-sided second-order flux at the cavity, scipy's BDF.
 
 Effects, each in another author's form than the library's:
 
