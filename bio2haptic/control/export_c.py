@@ -135,13 +135,21 @@ def generate(parameters: HHCParameters, tables: HHCTables) -> dict[str, str]:
     }
 
 
-def export_c(parameters: HHCParameters, tables: HHCTables, out_dir: Path, *, force: bool = False) -> list[Path]:
-    """Write the four C files into ``out_dir``: all of them or, if anything fails, none."""
+def write_sources(out_dir: Path, names, make_files, force: bool) -> list[Path]:
+    """The generated C files ``make_files()`` into ``out_dir``: all of them or, if anything fails, none.
+
+    Existing ``names`` are refused (without ``force``) before anything is generated.
+    """
     out_dir = Path(out_dir)
-    io.refuse_overwrite([out_dir / name for name in FILES], force)
-    files = generate(parameters, tables)
+    io.refuse_overwrite([out_dir / name for name in names], force)
+    files = make_files()
     with atomic.outputs() as staging:
         folder = staging.folder(out_dir)
         for name, text in files.items():
             (folder / name).write_text(text)
     return [out_dir / name for name in files]
+
+
+def export_c(parameters: HHCParameters, tables: HHCTables, out_dir: Path, *, force: bool = False) -> list[Path]:
+    """Write the four C files into ``out_dir``: all of them or, if anything fails, none."""
+    return write_sources(out_dir, FILES, lambda: generate(parameters, tables), force)

@@ -21,7 +21,7 @@ import casadi as ca
 
 from kernel.ops import CasadiMath
 
-from .. import atomic, io
+from ..control.export_c import write_sources
 from .step import INPUTS
 
 CORE = "bio2haptic_interactive_core"
@@ -158,11 +158,4 @@ def generate(case_name: str, interactive) -> dict[str, str]:
 
 def export_interactive_c(case_name: str, interactive, out_dir: Path, *, force: bool = False) -> list[Path]:
     """Write the four C files into ``out_dir``: all of them or, if anything fails, none."""
-    out_dir = Path(out_dir)
-    io.refuse_overwrite([out_dir / name for name in FILES], force)
-    files = generate(case_name, interactive)
-    with atomic.outputs() as staging:
-        folder = staging.folder(out_dir)
-        for name, text in files.items():
-            (folder / name).write_text(text)
-    return [out_dir / name for name in files]
+    return write_sources(out_dir, FILES, lambda: generate(case_name, interactive), force)
