@@ -209,6 +209,8 @@ def _render(args: argparse.Namespace) -> None:
             cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     else:
         raise ValueError("name a case (see 'bio2haptic cases') or give --Q and --kappa")
+    if args.family_scaling and len(cases) < 2:
+        raise ValueError("--family-scaling maps the members of a family: name at least two cases")
     check_actuator(args.actuator)
     from . import io, pipeline  # after the arguments were checked: bad input is refused at once
     from .knob import load_knob
@@ -219,8 +221,6 @@ def _render(args: argparse.Namespace) -> None:
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
-    if args.family_scaling and len(cases) < 2:
-        raise ValueError("--family-scaling maps the members of a family: name at least two cases")
     out = args.out or _family_folder([case.name for case in cases])
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
     family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed,

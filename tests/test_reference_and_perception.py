@@ -100,3 +100,11 @@ def test_a_shared_scaling_is_refused_where_it_cannot_apply():
         Scaling(mode="physical", signal_range=(0.0, 1.0))
     with pytest.raises(ParameterError, match="signal range high end"):
         Scaling(mode="log", signal_range=(10.0, 5.0))
+
+
+def test_a_shared_scaling_of_one_case_is_refused_in_one_line(tmp_path, capsys):
+    from bio2haptic.cli import main
+
+    assert main(["render", "infusion_low", "--family-scaling", "log", "--out", str(tmp_path / "x")]) == 2
+    assert "name at least two cases" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
