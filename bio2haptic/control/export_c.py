@@ -62,9 +62,10 @@ int hhc_step(hhc_state *state, double reference_Nmm, double measured_Nmm, hhc_ou
 """
 
 
-def _wrapper(parameters: HHCParameters, tables: HHCTables, work_size: int) -> str:
-    initial = ", ".join(repr(float(value)) for value in initial_state(parameters))
-    copies = "\n".join(f"    output->{name} = result[{index}];" for index, name in enumerate(OUTPUTS))
+def wrapper(initial_values, outputs, work_size: int) -> str:
+    """hhc.c: ``hhc_init`` and ``hhc_step`` around the generated core, for any controller's state and outputs."""
+    initial = ", ".join(repr(float(value)) for value in initial_values)
+    copies = "\n".join(f"    output->{name} = result[{index}];" for index, name in enumerate(outputs))
     return f"""#include "hhc.h"
 
 typedef long long int casadi_int;
@@ -130,7 +131,7 @@ def generate(parameters: HHCParameters, tables: HHCTables) -> dict[str, str]:
     return {
         "hhc_core.c": generator.dump(),
         "hhc.h": _header(parameters, tables),
-        "hhc.c": _wrapper(parameters, tables, function.sz_w()),
+        "hhc.c": wrapper(initial_state(parameters), OUTPUTS, function.sz_w()),
         "example_main.c": EXAMPLE_MAIN,
     }
 
