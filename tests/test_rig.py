@@ -189,9 +189,10 @@ def test_a_client_that_dies_leaves_its_recording_and_the_rig_goes_safe(rig, tmp_
     elif client.returncode == -signal.SIGKILL:
         assert rig.core.reason == p.REASON_WATCHDOG
     else:  # the stream ended before the signal: only the watchdog does that to a stream this long
-        assert client.returncode == 1 and rig.core.reason == p.REASON_WATCHDOG
+        # (1 from the command, or -15 when the SIGTERM met the interpreter on its way out, handlers restored)
+        assert client.returncode in (1, -signal.SIGTERM) and rig.core.reason == p.REASON_WATCHDOG
     if how == signal.SIGTERM and signalled:
-        assert client.returncode in (143, 1)
+        assert client.returncode in (143, 1, -signal.SIGTERM)
     rows = record.read_text().splitlines()
     complete = [row for row in rows[1:] if row.count(",") == 6]
     assert len(complete) >= (500 if signalled else 1)  # what was received before the end is on disk
