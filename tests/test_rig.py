@@ -127,8 +127,8 @@ def test_a_watched_stream_reports_its_telemetry_and_stops_on_its_event(rig, tmp_
                     on_telemetry=on_telemetry, on_session=sessions.append, stop_event=stop)
     assert len(sessions) == 1 and sessions[0].done
     assert sum(count for _, count in seen) == len(pd.read_csv(tmp_path / "run.csv"))  # every block, recorded too
-    if not result.stopped_by_user:  # a machine too busy to send in time tripped the watchdog before 300 samples
-        assert result.rig_reason == p.REASON_WATCHDOG and not stop.is_set()
+    if not result.stopped_by_user:  # a machine too busy to send in time tripped the watchdog before the stop was seen
+        assert result.rig_reason == p.REASON_WATCHDOG
         return
     assert result.samples_received < t.size // 2  # stopped long before the end
     deadline = time.perf_counter() + 10.0
