@@ -273,6 +273,8 @@ def run_sweep(case: Case, axes: list[Axis], out: str | Path, *, client, samples:
     from bio2haptic.tissue import case_parameters
     from bio2haptic.provenance import provenance
 
+    from .warmup import warm_up
+
     out = Path(out)
     total = check_axes(axes, samples)
     check_ends(case, axes)
@@ -280,6 +282,11 @@ def run_sweep(case: Case, axes: list[Axis], out: str | Path, *, client, samples:
     refuse_overwrite(files, force)
     points = sweep_points(axes, samples, seed)
     progress = Progress(total, "point", progress_stream)
+    # each worker builds the knob (and a rendering sweep's closed loop) before its first point, all at once
+    rendered_with = (controller or case.controller) if render else None
+    warmed_s = warm_up(client, "sweep", actuator=actuator, controller=rendered_with)
+    print(f"workers warmed up in {warmed_s:.1f} s", file=progress.stream, flush=True)
+    progress.started = time.perf_counter()  # the ETA counts from here
     futures = {client.submit(evaluate, case, row, render=render, controller=controller, seed=seed,
                              actuator=actuator, pure=False): index
                for index, row in enumerate(points.to_dict(orient="records"))}
