@@ -22,9 +22,11 @@ def add_diagnose_batch(commands) -> None:
         "scheduler) and writes OUT/reports/NAME.json per recording and OUT/diagnoses.parquet and .csv. A rerun "
         "reuses each report whose recording (sha256) and subject are unchanged; a bad file is a row with its "
         "error. Exit code 1 if any recording failed.")
-    batch.add_argument("recordings", metavar="DIR|GLOB", help="a folder (its *.csv, *.tdms, *.parquet), a quoted "
-                       "pattern such as 'runs/*.csv', or one file")
-    source = batch.add_mutually_exclusive_group(required=True)
+    batch.add_argument("recordings", metavar="DIR|GLOB", nargs="?", help="a folder (its *.csv, *.tdms, *.parquet), "
+                       "a quoted pattern such as 'runs/*.csv', or one file")
+    batch.add_argument("--manifest", type=Path, metavar="FILE.csv", help="instead of DIR|GLOB: a CSV with columns "
+                       "recording, holdout, kind, case (one row per recording; empty kind and case: the command's)")
+    source = batch.add_mutually_exclusive_group()
     source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
     source.add_argument("--kind", choices=list(KINDS),
                         help="the kind's base model, every library mechanism off")
@@ -39,14 +41,15 @@ def add_diagnose_batch(commands) -> None:
 
 def _diagnose_batch(args: argparse.Namespace) -> int:
     from .batch.cluster import check_workers, dask_client
-    from .batch.diagnose import check_subject, diagnose_batch, find_recordings
+    from .batch.diagnose import diagnose_batch
+    from .batch.inputs import plan_jobs
 
     check_workers(args.workers)
-    check_subject(args.kind, args.case)  # bad input is refused before a cluster starts
-    find_recordings(args.recordings, exclude=args.out)
+    # bad input (subjects, files, the manifest's rows) is refused before a cluster starts
+    plan_jobs(args.recordings, manifest=args.manifest, kind=args.kind, case=args.case, exclude=args.out)
     with dask_client(args.scheduler, args.workers) as client:
         result = diagnose_batch(args.recordings, args.out, client=client, kind=args.kind, case=args.case,
-                                force=args.force)
+                                manifest=args.manifest, force=args.force)
     print(f"recordings      {len(result.table)}: diagnosed {result.diagnosed}, reused {result.reused}, "
           f"failed {result.failed}")
     for row in result.table[result.table["status"] == "failed"].itertuples():

@@ -1,11 +1,12 @@
-"""Diagnose a folder of recordings on a Dask cluster: one JSON report each and one table.
+"""Diagnose a folder of recordings (or a manifest's) on a Dask cluster: one JSON report each and one table.
 
-Each recording is read on this machine, hashed (sha256) and sent to a worker as bytes,
-with the case file's bytes when the subject is a case: the workers need bio2haptic, not
-this machine's files. Reports are written here as the results come back, each in one
+What is diagnosed, against which subject and held-out recording, is :mod:`.inputs`' job.
+Each recording (and its held-out one) is read on this machine, hashed (sha256) and sent to
+a worker as bytes, with the case file's bytes when the subject is a case: the workers need
+bio2haptic, not this machine's files. Each worker is warmed up first (:mod:`.warmup`). Reports are written here as the results come back, each in one
 atomic step (:mod:`bio2haptic.atomic`), so a batch that is stopped keeps every report it
 finished. A rerun reuses a report whose recording and subject are unchanged (same sha256
-of the recording and of the case file, same ``--kind`` or ``--case``) and diagnoses the
+of the recording, of its held-out recording and of the case file, same kind or case) and diagnoses the
 rest; a recording that cannot be diagnosed (a bad file) is a row with its error in the
 table and no report, so the next run tries it again.
 
@@ -19,7 +20,6 @@ Outputs in ``out``::
 from __future__ import annotations
 
 import contextlib
-import glob
 import hashlib
 import io as text_io
 import json
@@ -33,16 +33,15 @@ import pandas as pd
 
 from bio2haptic import atomic, interrupts
 from bio2haptic.cases import load_case
-from bio2haptic.kinds import KINDS
 from kernel.validation import ParameterError
 
 from .cluster import Progress, worker_count
+from .inputs import Job, check_subject, find_recordings, plan_jobs  # noqa: F401 (check_subject, find_recordings: the CLI's)
 
-RECORDING_SUFFIXES = (".csv", ".tdms", ".parquet")
 REPORTS = "reports"
 TABLE = "diagnoses"  # diagnoses.parquet and diagnoses.csv
 UNITS = {"infusion": "Pa", "needle": "N", "actuator": "N mm", "damper": "N"}
-TABLE_COLUMNS = ("file", "sha256", "status", "kind", "verdict", "mechanisms", "rmse_unit", "rmse_nominal_fit",
+TABLE_COLUMNS = ("file", "holdout", "sha256", "status", "kind", "verdict", "mechanisms", "rmse_unit", "rmse_nominal_fit",
                  "rmse_nominal_holdout", "rmse_improved_holdout", "top_window_t_start_s", "top_window_t_end_s",
                  "top_window_phase", "top_window_regime", "top_window_share_of_error", "seconds", "report", "error")
 IN_FLIGHT_PER_WORKER = 2  # recordings sent ahead of the workers, so memory stays bounded
@@ -55,34 +54,6 @@ class BatchResult:
     diagnosed: int
     reused: int
     failed: int
-
-
-def find_recordings(source: str | Path, exclude: Path | None = None) -> list[Path]:
-    """The recordings a folder (its *.csv, *.tdms, *.parquet files), a glob pattern or one file names.
-
-    Parameters
-    ----------
-    source : str or Path
-        A folder, a pattern such as ``runs/*.csv`` or ``runs/**/*.tdms``, or a file.
-    exclude : Path, optional
-        A folder whose files are never recordings (the batch's own outputs).
-    """
-    text = str(source)
-    path = Path(source)
-    if path.is_dir():
-        found = [item for item in path.iterdir() if item.is_file() and item.suffix.lower() in RECORDING_SUFFIXES]
-    elif path.is_file():
-        found = [path]
-    elif glob.has_magic(text):
-        found = [Path(item) for item in glob.glob(text, recursive=True) if Path(item).is_file()]
-    else:
-        raise ParameterError(f"recordings {text}: no such folder or file, and not a pattern")
-    if exclude is not None:
-        outputs = exclude.resolve()
-        found = [item for item in found if not item.resolve().is_relative_to(outputs)]
-    if not found:
-        raise ParameterError(f"recordings {text}: no recordings found (*.csv, *.tdms or *.parquet files)")
-    return sorted(found)
 
 
 def report_path(out: Path, recording: Path) -> Path:
@@ -104,8 +75,19 @@ def _one_line(error: BaseException) -> str:
     return f"{type(error).__name__}: {message}" if message else type(error).__name__
 
 
+def _write_inputs(folder: Path, subfolder: str, item: tuple[str, bytes] | None) -> Path | None:
+    """A (name, bytes) input written into the task's folder; None for None."""
+    if item is None:
+        return None
+    path = Path(folder) / subfolder / item[0]
+    path.parent.mkdir(exist_ok=True)
+    path.write_bytes(item[1])
+    return path
+
+
 def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str, bytes] | None,
-                   shown: str | None = None) -> dict:
+                   holdout: tuple[str, bytes] | None = None, shown: str | None = None,
+                   holdout_shown: str | None = None) -> dict:
     """Diagnose one recording given as its file's name and bytes (a worker's task).
 
     Parameters
@@ -118,8 +100,10 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
         ``--kind``: the kind's base model.
     case : (str, bytes), optional
         ``--case``: the case file's name and contents.
-    shown : str, optional
-        How an error message names the recording (default ``name``).
+    holdout : (str, bytes), optional
+        A held-out recording's file name and contents (``diagnose --holdout``).
+    shown, holdout_shown : str, optional
+        How an error message names the recording and the held-out one (default their names).
 
     Returns
     -------
@@ -133,62 +117,46 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
 
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="bio2haptic-batch-") as folder:
-        recording = Path(folder) / name
-        recording.write_bytes(data)
-        case_path = None
-        if case is not None:
-            case_path = Path(folder) / "case" / case[0]
-            case_path.parent.mkdir()
-            case_path.write_bytes(case[1])
+        recording = _write_inputs(folder, "recording", (name, data))
+        case_path = _write_inputs(folder, "case", case)
+        holdout_path = _write_inputs(folder, "holdout", holdout)
         try:
             with contextlib.redirect_stderr(text_io.StringIO()):
-                d = run_diagnosis(recording, case=case_path, kind=kind)
+                d = run_diagnosis(recording, case=case_path, kind=kind, holdout=holdout_path)
                 parameters = case_parameters(load_case(case_path)) if case_path is not None else None
         except Exception as error:  # one recording's failure is a row of the table, never the end of the batch
             message = _one_line(error).replace(str(recording), shown or name)
-            if case_path is not None:
-                message = message.replace(str(case_path), case[0])
+            for path, item, label in ((case_path, case, None), (holdout_path, holdout, holdout_shown)):
+                if path is not None:
+                    message = message.replace(str(path), label or item[0])
             return {"report": None, "error": message, "seconds": time.perf_counter() - started}
     return {"report": report_dict(d, provenance(inputs={}, parameters=parameters, seed=None)), "error": None,
             "seconds": time.perf_counter() - started}
 
 
-def check_subject(kind: str | None, case: str | None):
-    """(batch record, case file's name and bytes or None) after checking the subject here, before any work."""
-    from bio2haptic.diagnose.report import subject_from_case
-
-    if (kind is None) == (case is None):
-        raise ParameterError("give --kind infusion|needle|actuator|damper or --case CASE (one of them)")
-    if kind is not None:
-        if kind not in KINDS:
-            raise ParameterError(f"--kind must be one of {', '.join(KINDS)}, got {kind!r}")
-        return {"kind": kind, "case": None, "case_sha256": None}, None
-    subject_from_case(case)  # refuses a procedure case or a bad file now, not once per recording
-    loaded = load_case(case)
-    data = Path(loaded.path).read_bytes()
-    return ({"kind": None, "case": case, "case_file": str(loaded.path),
-             "case_sha256": hashlib.sha256(data).hexdigest()}, (Path(loaded.path).name, data))
-
-
-def _reusable(path: Path, sha: str, subject: dict) -> dict | None:
-    """The report at ``path`` if it diagnosed a recording with this sha256 and the same subject."""
+def _reusable(path: Path, sha: str, holdout_sha: str | None, subject: dict) -> dict | None:
+    """The report at ``path`` if it diagnosed these recordings (sha256) against the same subject."""
     try:
         report = json.loads(path.read_text(encoding="utf-8"))
-        recorded = report["provenance"]["inputs"]["recording"]["sha256"]
+        inputs = report["provenance"]["inputs"]
+        recorded = inputs["recording"]["sha256"]
+        held_out = (inputs.get("holdout") or {}).get("sha256")
         batch = report["batch"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    same = recorded == sha and all(batch.get(key) == subject[key] for key in ("kind", "case", "case_sha256"))
+    same = recorded == sha and held_out == holdout_sha
+    same = same and all(batch.get(key) == subject[key] for key in ("kind", "case", "case_sha256"))
     return report if same else None
 
 
-def _row(recording: Path, sha: str | None, status: str, report: dict | None, error: str | None,
+def _row(job: Job, sha: str | None, status: str, report: dict | None, error: str | None,
          seconds: float, out: Path) -> dict:
     nan = math.nan
     row = dict.fromkeys(TABLE_COLUMNS)
-    row.update(file=str(recording), sha256=sha, status=status, error=error, seconds=round(seconds, 3),
-               rmse_nominal_fit=nan, rmse_nominal_holdout=nan, rmse_improved_holdout=nan,
-               top_window_t_start_s=nan, top_window_t_end_s=nan, top_window_share_of_error=nan)
+    row.update(file=str(job.recording), holdout=None if job.holdout is None else str(job.holdout), sha256=sha,
+               status=status, error=error, seconds=round(seconds, 3), rmse_nominal_fit=nan,
+               rmse_nominal_holdout=nan, rmse_improved_holdout=nan, top_window_t_start_s=nan,
+               top_window_t_end_s=nan, top_window_share_of_error=nan)
     if report is None:
         return row
     improved = report.get("improved")
@@ -198,7 +166,7 @@ def _row(recording: Path, sha: str | None, status: str, report: dict | None, err
                mechanisms="+".join(improved["mechanisms"]) if improved else "", rmse_unit=UNITS[report["kind"]],
                rmse_nominal_fit=report["baseline"]["rmse_fit"], rmse_nominal_holdout=report["baseline"]["rmse_holdout"],
                rmse_improved_holdout=improved["rmse_holdout"] if improved else nan,
-               seconds=report.get("seconds", seconds), report=str(report_path(out, recording)))
+               seconds=report.get("seconds", seconds), report=str(report_path(out, job.recording)))
     if top is not None:
         row.update(top_window_t_start_s=top["t_start_s"], top_window_t_end_s=top["t_end_s"],
                    top_window_phase=top["phase"], top_window_regime=top["regime"],
@@ -211,10 +179,31 @@ def _write_report(path: Path, report: dict) -> None:
         staging.file(path).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
 
 
-def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, subject: dict, out: Path) -> None:
+def _finished(job: Job, sha: str, holdout_sha: str | None, outcome: dict, rows: dict, progress: Progress,
+              out: Path) -> None:
+    """The row of a returned diagnosis, and its report written with the inputs' provenance."""
+    report = outcome["report"]
+    if report is None:
+        rows[job.recording] = _row(job, sha, "failed", None, outcome["error"], outcome["seconds"], out)
+        progress.update("failed", job.recording.name)
+        return
+    inputs = {"recording": {"path": str(job.recording), "sha256": sha}}
+    if job.holdout is not None:
+        inputs["holdout"] = {"path": str(job.holdout), "sha256": holdout_sha}
+    if job.subject["case"] is not None:
+        inputs["case"] = {"path": job.subject["case_file"], "sha256": job.subject["case_sha256"]}
+    report["provenance"]["inputs"] = inputs
+    report["batch"] = {"recording": str(job.recording),
+                       **({} if job.holdout is None else {"holdout": str(job.holdout)}), **job.subject}
+    _write_report(report_path(out, job.recording), report)
+    rows[job.recording] = _row(job, sha, "diagnosed", report, None, outcome["seconds"], out)
+    progress.update("diagnosed", job.recording.name)
+
+
+def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, out: Path) -> None:
     """Write each report as its diagnosis returns, and send the next recording."""
     for future in completed:
-        recording, sha, when = sent.pop(future)
+        job, sha, holdout_sha, when = sent.pop(future)
         try:
             outcome = future.result()
         except Exception as error:  # the worker died or could not run the task
@@ -223,34 +212,31 @@ def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, su
         finally:
             future.release()
         send_next()
-        report = outcome["report"]
-        if report is None:
-            rows[recording] = _row(recording, sha, "failed", None, outcome["error"], outcome["seconds"], out)
-            progress.update("failed", recording.name)
-            continue
-        report["provenance"]["inputs"] = {"recording": {"path": str(recording), "sha256": sha}}
-        if subject["case"] is not None:
-            report["provenance"]["inputs"]["case"] = {"path": subject["case_file"], "sha256": subject["case_sha256"]}
-        report["batch"] = {"recording": str(recording), **subject}
-        _write_report(report_path(out, recording), report)
-        rows[recording] = _row(recording, sha, "diagnosed", report, None, outcome["seconds"], out)
-        progress.update("diagnosed", recording.name)
+        _finished(job, sha, holdout_sha, outcome, rows, progress, out)
+
+
+def _file_sha(path: Path | None) -> str | None:
+    return None if path is None else _sha256(path)
 
 
 def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, case: str | None = None,
-                   force: bool = False, progress_stream=None) -> BatchResult:
-    """Diagnose every recording of ``source`` on the Dask ``client``'s cluster.
+                   manifest: str | Path | None = None, force: bool = False, progress_stream=None) -> BatchResult:
+    """Diagnose every recording of ``source`` (or of ``manifest``) on the Dask ``client``'s cluster.
 
     Parameters
     ----------
-    source : str or Path
-        A folder, a glob pattern or a file (see :func:`find_recordings`).
+    source : str or Path or None
+        A folder, a glob pattern or a file (see :func:`.inputs.find_recordings`); None with
+        ``manifest``.
     out : str or Path
         The batch's folder: ``reports/``, ``diagnoses.parquet``, ``diagnoses.csv``.
     client : dask.distributed.Client
         Where the diagnoses run (see :func:`bio2haptic.batch.cluster.dask_client`).
     kind, case : str, optional
-        The subject, as ``bio2haptic diagnose --kind`` or ``--case`` (one of them).
+        The subject, as ``bio2haptic diagnose --kind`` or ``--case`` (one of them; with a
+        manifest, of the rows that name none).
+    manifest : str or Path, optional
+        A CSV of recordings, held-out recordings and subjects (see :mod:`.inputs`).
     force : bool
         Diagnose every recording again, even one whose report is up to date.
     progress_stream : file, optional
@@ -259,65 +245,72 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
     Returns
     -------
     BatchResult
-        The table (one row per recording, in file order) and its files, with counts.
+        The table (one row per recording, in file or manifest order) and its files, with counts.
     """
     from dask.distributed import as_completed
+
+    from .warmup import warm_up
 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ParameterError(f"output folder {out} is a file; give a folder name")
-    subject, case_file = check_subject(kind, case)
-    recordings = find_recordings(source, exclude=out)
+    jobs = plan_jobs(source, manifest=manifest, kind=kind, case=case, exclude=out)
     names: dict[str, Path] = {}
-    for recording in recordings:
-        other = names.setdefault(report_path(out, recording).name, recording)
-        if other != recording:
-            raise ParameterError(f"recordings {other} and {recording} would share the report "
-                                 f"{report_path(out, recording)}; diagnose them in separate batches")
+    for job in jobs:
+        other = names.setdefault(report_path(out, job.recording).name, job.recording)
+        if other != job.recording:
+            raise ParameterError(f"recordings {other} and {job.recording} would share the report "
+                                 f"{report_path(out, job.recording)}; diagnose them in separate batches")
     rows: dict[Path, dict] = {}
     todo = []
-    for recording in recordings:
+    for job in jobs:
         try:
-            sha = _sha256(recording)
+            sha, holdout_sha = _sha256(job.recording), _file_sha(job.holdout)
         except OSError as error:
-            rows[recording] = _row(recording, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
+            rows[job.recording] = _row(job, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
             continue
-        report = None if force else _reusable(report_path(out, recording), sha, subject)
+        report = None if force else _reusable(report_path(out, job.recording), sha, holdout_sha, job.subject)
         if report is None:
-            todo.append(recording)
+            todo.append(job)
         else:
-            rows[recording] = _row(recording, sha, "reused", report, None, 0.0, out)
-    progress = Progress(len(todo), "diagnosis", progress_stream)
+            rows[job.recording] = _row(job, sha, "reused", report, None, 0.0, out)
     reused = sum(row["status"] == "reused" for row in rows.values())
-    print(f"{len(recordings)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
+    progress = Progress(len(todo), "diagnosis", progress_stream)
+    print(f"{len(jobs)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
           f"{worker_count(client)} workers", file=progress.stream, flush=True)
+    if todo:  # each worker imports the diagnosis before its first recording, all of them at once
+        print(f"workers warmed up in {warm_up(client, 'diagnosis'):.1f} s", file=progress.stream, flush=True)
+        progress.started = time.perf_counter()  # the ETA counts from here
 
     pending = iter(todo)
-    sent: dict = {}  # future -> (recording, sha256, when sent)
+    sent: dict = {}  # future -> (job, sha256, holdout's sha256, when sent)
     completed = as_completed()
 
     def send_next() -> None:
-        for recording in pending:
+        for job in pending:
             try:
-                data = recording.read_bytes()
+                data = job.recording.read_bytes()
+                held_out = None if job.holdout is None else (job.holdout.name, job.holdout.read_bytes())
             except OSError as error:
-                rows[recording] = _row(recording, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
-                progress.update("failed", recording.name, worked=False)
+                rows[job.recording] = _row(job, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
+                progress.update("failed", job.recording.name, worked=False)
                 continue
-            future = client.submit(diagnose_bytes, recording.name, data, kind=kind, case=case_file,
-                                   shown=str(recording), pure=False)
-            sent[future] = (recording, hashlib.sha256(data).hexdigest(), time.perf_counter())
+            future = client.submit(diagnose_bytes, job.recording.name, data, kind=job.subject["kind"],
+                                   case=job.case_file, holdout=held_out, shown=str(job.recording),
+                                   holdout_shown=None if job.holdout is None else str(job.holdout), pure=False)
+            sent[future] = (job, hashlib.sha256(data).hexdigest(),
+                            None if held_out is None else hashlib.sha256(held_out[1]).hexdigest(), time.perf_counter())
             completed.add(future)
             return
 
     for _ in range(IN_FLIGHT_PER_WORKER * worker_count(client) + 1):
         send_next()
     try:
-        _gather(completed, sent, send_next, rows, progress, subject, out)
+        _gather(completed, sent, send_next, rows, progress, out)
     except interrupts.Interrupted as interruption:  # the reports finished so far are kept: a rerun resumes
         interruption.outputs_written = any(row["status"] == "diagnosed" for row in rows.values())
         raise
-    table = pd.DataFrame([rows[recording] for recording in recordings], columns=list(TABLE_COLUMNS))
+    table = pd.DataFrame([rows[job.recording] for job in jobs], columns=list(TABLE_COLUMNS))
     files = (out / f"{TABLE}.parquet", out / f"{TABLE}.csv")
     with atomic.outputs() as staging:
         table.to_parquet(staging.file(files[0]), index=False)
