@@ -1,15 +1,17 @@
 """Batch work on Dask: diagnose-batch's speed-up from 1 to 2 workers, and a 1000-point infusion sweep.
 
-    python benchmarks/batch.py [--cases 46] [--points 1000]
+    python benchmarks/batch.py [--cases 46] [--points 1000] [--repeats 1]
 
 1. The blind benchmark's damper recordings (bio2haptic.benchmarks.blind, fixed seeds) are
    written as CSV files and diagnosed by ``diagnose_batch`` on a local cluster of 1 and then
-   2 worker processes: wall time of each, the speed-up (goal >= 1.8x on 2 cores) and whether
-   both runs give the same verdicts.
+   2 worker processes: the time of each after its workers were warmed up (bio2haptic.batch.warmup,
+   timed apart), the speed-up (goal >= 1.8x on 2 cores) with and without the warm-up, and
+   whether both runs give the same verdicts. The machine's load average is printed with
+   each number; --repeats N runs the pair N times.
 2. ``run_sweep`` of the medium infusion case over a Latin hypercube of Q and kappa (tissue
    signal, reference and perceptual checks at every point) on 2 workers (goal <= 120 s for
    1000 points).
-Times include starting the cluster; it is printed apart.
+Starting the cluster is timed apart.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 from bio2haptic.batch.cluster import dask_client
 from bio2haptic.batch.diagnose import diagnose_batch
 from bio2haptic.batch.sweep import parse_vary, run_sweep
+from bio2haptic.batch.warmup import warm_up
 from bio2haptic.benchmarks.blind import cases, generate
 from bio2haptic.cases import load_case
 
@@ -36,35 +39,50 @@ def write_recordings(folder: Path, count: int) -> int:
     return len(selected)
 
 
-def timed_batch(folder: Path, workers: int) -> tuple[float, float, dict]:
+def load() -> str:
+    return "load average {:.1f}/{:.1f}/{:.1f} (1/5/15 min)".format(*os.getloadavg())
+
+
+def timed_batch(folder: Path, workers: int) -> dict:
+    """Seconds to start the cluster, to warm its workers up and to diagnose, with the verdicts."""
     started = time.perf_counter()
     with dask_client(workers=workers) as client:
         client.wait_for_workers(workers)
         ready = time.perf_counter()
+        warm_s = warm_up(client, "diagnosis")  # diagnose_batch warms up too; then it finds the work done
+        warmed = time.perf_counter()
         result = diagnose_batch(folder, folder / f"out_{workers}", client=client, kind="damper",
                                 progress_stream=io.StringIO())
         done = time.perf_counter()
-    verdicts = dict(zip(result.table["file"], result.table["verdict"]))
-    return ready - started, done - ready, verdicts
+    return {"start_s": ready - started, "warm_s": warm_s, "work_s": done - warmed, "load": load(),
+            "verdicts": dict(zip(result.table["file"], result.table["verdict"]))}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=46, help="damper recordings of the blind benchmark (max 46)")
-    parser.add_argument("--points", type=int, default=1000, help="points of the infusion sweep")
+    parser.add_argument("--points", type=int, default=1000, help="points of the infusion sweep (0: no sweep)")
+    parser.add_argument("--repeats", type=int, default=1, help="times the 1- and 2-worker batches are run")
     args = parser.parse_args()
-    print(f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.1f}")
+    print(f"{os.cpu_count()} cores; {load()}")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         count = write_recordings(folder, args.cases)
-        runs = {workers: timed_batch(folder, workers) for workers in (1, 2)}
-        for workers, (start_s, work_s, _) in runs.items():
-            print(f"diagnose-batch, {count} damper recordings, {workers} worker(s): {work_s:.1f} s "
-                  f"(+ {start_s:.1f} s to start the cluster)")
-        speedup = runs[1][1] / runs[2][1]
-        same = runs[1][2] == runs[2][2]
-        print(f"speed-up 1 -> 2 workers: {speedup:.2f}x (goal >= 1.8x); same verdicts: {'yes' if same else 'NO'}")
+        runs = {}
+        for _ in range(args.repeats):
+            for workers in (1, 2):
+                runs.setdefault(workers, []).append(timed_batch(folder, workers))
+                run = runs[workers][-1]
+                print(f"diagnose-batch, {count} damper recordings, {workers} worker(s): {run['work_s']:.1f} s after "
+                      f"the warm-up ({run['warm_s']:.1f} s; {run['start_s']:.1f} s to start the cluster); "
+                      f"{run['load']}", flush=True)
+            one, two = runs[1][-1], runs[2][-1]
+            print(f"speed-up 1 -> 2 workers: {one['work_s'] / two['work_s']:.2f}x after the warm-up (goal >= 1.8x), "
+                  f"{(one['work_s'] + one['warm_s']) / (two['work_s'] + two['warm_s']):.2f}x with it; same verdicts: "
+                  f"{'yes' if one['verdicts'] == two['verdicts'] else 'NO'}", flush=True)
 
+        if not args.points:
+            return
         case = load_case("infusion_medium")
         axes = [parse_vary("Q=5e-11:1.5e-10", case, samples=args.points),
                 parse_vary("kappa=1e-18:1e-16:log", case, samples=args.points)]
@@ -75,7 +93,8 @@ def main() -> None:
         elapsed = time.perf_counter() - started
         failed = int(table["error"].notna().sum()) if "error" in table else 0
         print(f"sweep of infusion_medium, {len(table)} Latin-hypercube points of Q and kappa, 2 workers: "
-              f"{elapsed:.1f} s including the cluster's start (goal <= 120 s); {failed} points failed")
+              f"{elapsed:.1f} s including the cluster's start and warm-up (goal <= 120 s); {failed} points failed; "
+              f"{load()}")
 
 
 if __name__ == "__main__":

@@ -18,10 +18,11 @@ HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
 def add_diagnose_batch(commands) -> None:
     batch = commands.add_parser(
         "diagnose-batch", help="diagnose a folder (or glob) of recordings on Dask: one report each and one table",
-        description="Diagnoses every recording on a Dask cluster (a local one sized to the machine, or an existing "
-        "scheduler) and writes OUT/reports/NAME.json per recording and OUT/diagnoses.parquet and .csv. A rerun "
-        "reuses each report whose recording (sha256) and subject are unchanged; a bad file is a row with its "
-        "error. Exit code 1 if any recording failed.")
+        description="Diagnoses every recording (of a folder, a glob, or a --manifest that gives each its held-out "
+        "recording and subject) on a Dask cluster (a local one sized to the machine, or an existing scheduler) and "
+        "writes OUT/reports/NAME.json per recording and OUT/diagnoses.parquet and .csv. A rerun reuses each report "
+        "whose recordings (sha256) and subject are unchanged; a bad file is a row with its error. Exit code 1 if "
+        "any recording failed.")
     batch.add_argument("recordings", metavar="DIR|GLOB", nargs="?", help="a folder (its *.csv, *.tdms, *.parquet), "
                        "a quoted pattern such as 'runs/*.csv', or one file")
     batch.add_argument("--manifest", type=Path, metavar="FILE.csv", help="instead of DIR|GLOB: a CSV with columns "

@@ -385,19 +385,28 @@ def _nominal(case: BlindCase):
 
 
 def run_case(case: BlindCase) -> dict:
+    """Generate and diagnose one case here; its result (see :func:`case_result`)."""
+    from bio2haptic.diagnose.report import report_dict
+
     recording, holdout, window = generate(case)
-    subject = subject_for(case.kind)
-    d = diagnose(subject, recording, nominal_mechanisms=_nominal(case), holdout=holdout)
+    d = diagnose(subject_for(case.kind), recording, nominal_mechanisms=_nominal(case), holdout=holdout)
+    return case_result(case, window, report_dict(d))
+
+
+def case_result(case: BlindCase, window, report: dict) -> dict:
+    """A case's result from its diagnosis report (``report_dict`` or diagnose-batch's JSON) and its true window."""
     iou = None
-    if window is not None and set(case.label) & LOCAL and d.mismatch:
-        top = d.mismatch[0]
-        overlap = max(0.0, min(window[1], top.t_end_s) - max(window[0], top.t_start_s))
-        union = max(window[1], top.t_end_s) - min(window[0], top.t_start_s)
+    mismatch = report["mismatch"]
+    if window is not None and set(case.label) & LOCAL and mismatch:
+        top = mismatch[0]
+        overlap = max(0.0, min(window[1], top["t_end_s"]) - max(window[0], top["t_start_s"]))
+        union = max(window[1], top["t_end_s"]) - min(window[0], top["t_start_s"])
         iou = overlap / union if union > 0 else 0.0
-    ratio = (d.improved.rmse_holdout / d.baseline.rmse_holdout) if d.improved is not None else 1.0
-    return {"kind": case.kind, "answer": case.answer, "verdict": d.verdict, "snr": case.snr,
-            "correct": d.verdict == case.answer, "iou": iou, "holdout_ratio": ratio, "seconds": d.seconds,
-            "seed": case.seed}
+    improved = report["improved"]
+    ratio = improved["rmse_holdout"] / report["baseline"]["rmse_holdout"] if improved is not None else 1.0
+    return {"kind": case.kind, "answer": case.answer, "verdict": report["verdict"], "snr": case.snr,
+            "correct": report["verdict"] == case.answer, "iou": iou, "holdout_ratio": ratio,
+            "seconds": report["seconds"], "seed": case.seed}
 
 
 def score(results: list[dict]) -> dict:
