@@ -7,6 +7,7 @@ sweep starts (and closes) its own local cluster, as the commands do by default.
 """
 
 import hashlib
+import io
 import json
 import subprocess
 import sys
@@ -287,3 +288,123 @@ def test_three_parameters_give_a_pair_plot(tmp_path, scheduler):
 
     image = imread(out / "sweep.png")
     assert image.shape[0] > 800 and abs(image.shape[1] / image.shape[0] - 1.0) < 0.3  # a square grid of panels
+
+
+def _manifest(path: Path, rows: list[str]) -> Path:
+    path.write_text("\n".join(["recording,holdout,kind,case", *rows]) + "\n")
+    return path
+
+
+def test_a_manifest_gives_each_recording_its_holdout_and_subject(tmp_path, scheduler, capsys):
+    """Each row's held-out recording scores its candidates exactly as ``diagnose --holdout`` does."""
+    from bio2haptic.diagnose.report import run_diagnosis
+
+    folder = tmp_path / "runs"
+    folder.mkdir()
+    _write_recording(folder / "lagging.csv", ("field_lag",), seed=1)
+    damper_recording(("field_lag",), frequency_Hz=1.7, seed=2).to_csv(folder / "lagging_ramp.csv", index=False)
+    _write_recording(folder / "plain.csv", (), seed=3)
+    manifest = _manifest(folder / "manifest.csv", ["lagging.csv,lagging_ramp.csv,damper,",
+                                                    "plain.csv,,,",  # the command's --kind
+                                                    "plain.csv,,actuator,".replace("plain", "plain_copy")])
+    (folder / "plain_copy.csv").write_bytes((folder / "plain.csv").read_bytes())
+    out = tmp_path / "batch"
+    command = ["diagnose-batch", "--manifest", str(manifest), "--kind", "damper", "--out", str(out),
+               "--scheduler", scheduler]
+    assert main(command) == 1  # the actuator row fails: a damper file has no torque
+    assert "workers warmed up in" in capsys.readouterr().err
+    table = _table(out)
+    assert list(table.index) == ["lagging.csv", "plain.csv", "plain_copy.csv"]  # the manifest's order
+    assert "actuator recording needs column(s) ['T_Nmm']" in table.loc["plain_copy.csv", "error"]
+    lagging = table.loc["lagging.csv"]
+    alone = run_diagnosis(folder / "lagging.csv", kind="damper", holdout=folder / "lagging_ramp.csv")
+    assert lagging["verdict"] == alone.verdict == "field_lag"
+    assert lagging["holdout"] == str(folder / "lagging_ramp.csv")
+    assert lagging["rmse_nominal_holdout"] == pytest.approx(alone.baseline.rmse_holdout, rel=1e-9)
+    assert lagging["rmse_improved_holdout"] == pytest.approx(alone.improved.rmse_holdout, rel=1e-9)
+    report = json.loads((out / "reports" / "lagging.json").read_text())
+    ramp_sha = hashlib.sha256((folder / "lagging_ramp.csv").read_bytes()).hexdigest()
+    assert report["provenance"]["inputs"]["holdout"] == {"path": str(folder / "lagging_ramp.csv"), "sha256": ramp_sha}
+    assert report["batch"]["holdout"] == str(folder / "lagging_ramp.csv")
+    assert pd.isna(table.loc["plain.csv", "holdout"]) and table.loc["plain.csv", "verdict"] == "none"
+
+    # a changed held-out recording is diagnosed again; the others are reused
+    damper_recording(("field_lag",), frequency_Hz=1.5, seed=4).to_csv(folder / "lagging_ramp.csv", index=False)
+    assert main(command) == 1
+    assert "diagnosed 1, reused 1, failed 1" in capsys.readouterr().out
+    assert _table(out).loc["lagging.csv", "status"] == "diagnosed"
+
+
+@pytest.mark.parametrize("rows, words", [
+    (["plain.csv,,,"], "line 2: give --kind infusion|needle|actuator|damper or --case CASE"),
+    (["plain.csv,missing.csv,damper,"], "line 2: holdout " ),
+    (["plain.csv,,damper,infusion_medium"], "line 2: give kind or case, not both"),
+    (["plain.csv,,damper,", "plain.csv,,spring,"], "line 3: --kind must be one of"),
+    ([], "no rows"),
+])
+def test_a_bad_manifest_is_one_line_before_any_cluster(tmp_path, capsys, rows, words):
+    (tmp_path / "plain.csv").write_text("t_s,F_N\n0.0,1.0\n")
+    manifest = _manifest(tmp_path / "manifest.csv", rows)
+    out = tmp_path / "batch"
+    assert main(["diagnose-batch", "--manifest", str(manifest), "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("bio2haptic diagnose-batch: error: manifest ") and words in lines[0]
+    assert not out.exists()
+
+
+def test_a_manifest_column_that_is_not_known_is_refused(tmp_path, capsys):
+    (tmp_path / "m.csv").write_text("recording,hold_out\nplain.csv,x.csv\n")
+    assert main(["diagnose-batch", "--manifest", str(tmp_path / "m.csv"), "--kind", "damper"]) == 2
+    assert "unknown column(s) ['hold_out']" in capsys.readouterr().err
+    assert main(["diagnose-batch", str(tmp_path), "--manifest", str(tmp_path / "m.csv"), "--kind", "damper"]) == 2
+    assert "or --manifest FILE.csv (one of them)" in capsys.readouterr().err
+
+
+# Probes run on the workers through the builtin eval: a function of this module would import it there,
+# and with it the diagnosis, before any warm-up.
+DIAGNOSIS_LOADED = "'bio2haptic.diagnose.report' in __import__('sys').modules"
+KNOBS = "getattr(__import__('sys').modules.get('bio2haptic.knob'), '_knob', None) and " \
+        "__import__('sys').modules['bio2haptic.knob']._knob.cache_info().currsize"
+
+
+def test_workers_are_warmed_up_also_those_that_join_later():
+    from dask.distributed import Client, LocalCluster
+
+    from bio2haptic.batch.warmup import warm_up
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        client.wait_for_workers(1, timeout=120)
+        assert list(client.run(eval, DIAGNOSIS_LOADED).values()) == [False]
+        assert warm_up(client, "diagnosis") > 0.0
+        assert list(client.run(eval, DIAGNOSIS_LOADED).values()) == [True]
+        cluster.scale(2)
+        client.wait_for_workers(2, timeout=120)
+        deadline = time.monotonic() + 60.0  # the plugin runs as the worker registers; give its answer time
+        while sorted(client.run(eval, DIAGNOSIS_LOADED).values()) != [True, True] and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert list(client.run(eval, DIAGNOSIS_LOADED).values()) == [True, True]  # the joiner was warmed up too
+        warm_up(client, "sweep", actuator="mrf_knob")  # replaces the diagnosis warm-up; builds the knob on both
+        assert list(client.run(eval, KNOBS).values()) == [1, 1]
+
+
+def test_blind_cases_through_a_manifest_score_as_they_do_in_process(tmp_path, scheduler):
+    """The blind benchmark's files, manifest and reports give the results of run_case (verdict, IoU, ratio)."""
+    from dask.distributed import Client
+
+    from bio2haptic.batch.diagnose import diagnose_batch, report_path
+    from bio2haptic.benchmarks.blind import case_result, cases, run_case
+    from bio2haptic.benchmarks.blind_files import case_name, write_case, write_manifest
+
+    dampers = [case for case in cases() if case.kind == "damper"]
+    chosen = [dampers[0], next(case for case in dampers if case.label == ("field_lag",) and case.snr == 4.0)]
+    windows = [write_case(case, tmp_path) for case in chosen]
+    with Client(scheduler, timeout="30s") as client:
+        diagnose_batch(None, tmp_path / "batch", client=client, manifest=write_manifest(tmp_path, chosen),
+                       progress_stream=io.StringIO())
+    for case, window in zip(chosen, windows):
+        report = json.loads(report_path(tmp_path / "batch", tmp_path / f"{case_name(case)}.parquet").read_text())
+        through_batch, in_process = case_result(case, window, report), run_case(case)
+        assert through_batch["verdict"] == in_process["verdict"]
+        assert through_batch["holdout_ratio"] == pytest.approx(in_process["holdout_ratio"], rel=1e-12)
+    assert in_process["verdict"] == "field_lag" and in_process["holdout_ratio"] < 1.0
