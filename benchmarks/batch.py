@@ -6,7 +6,8 @@
    written as CSV files and diagnosed by ``diagnose_batch`` on a local cluster of 1 and then
    2 worker processes: the time of each after its workers were warmed up (bio2haptic.batch.warmup,
    timed apart), the speed-up (goal >= 1.8x on 2 cores) with and without the warm-up, and
-   whether both runs give the same verdicts. The machine's load average is printed with
+   whether both runs give the same verdicts, and the CPU time this process (which also
+   runs the local scheduler) spent meanwhile. The machine's load average is printed with
    each number; --repeats N runs the pair N times.
 2. ``run_sweep`` of the medium infusion case over a Latin hypercube of Q and kappa (tissue
    signal, reference and perceptual checks at every point) on 2 workers (goal <= 120 s for
@@ -25,13 +26,16 @@ from pathlib import Path
 
 from bio2haptic.batch.cluster import dask_client
 from bio2haptic.batch.diagnose import diagnose_batch
-from bio2haptic.batch.sweep import parse_vary, run_sweep
 from bio2haptic.batch.warmup import warm_up
-from bio2haptic.benchmarks.blind import cases, generate
-from bio2haptic.cases import load_case
+
+# The models are imported inside the functions: a local cluster's workers re-import this script
+# as they start (multiprocessing's spawn), and would otherwise start with the diagnosis imported,
+# which the command's workers do not.
 
 
 def write_recordings(folder: Path, count: int) -> int:
+    from bio2haptic.benchmarks.blind import cases, generate
+
     selected = [case for case in cases() if case.kind == "damper"][:count]
     for index, case in enumerate(selected):
         recording, _, _ = generate(case)
@@ -50,11 +54,12 @@ def timed_batch(folder: Path, workers: int) -> dict:
         client.wait_for_workers(workers)
         ready = time.perf_counter()
         warm_s = warm_up(client, "diagnosis")  # diagnose_batch warms up too; then it finds the work done
-        warmed = time.perf_counter()
+        warmed, cpu = time.perf_counter(), time.process_time()
         result = diagnose_batch(folder, folder / f"out_{workers}", client=client, kind="damper",
                                 progress_stream=io.StringIO())
-        done = time.perf_counter()
-    return {"start_s": ready - started, "warm_s": warm_s, "work_s": done - warmed, "load": load(),
+        done, cpu = time.perf_counter(), time.process_time() - cpu
+    # cpu: this process's CPU time in the batch (reading, hashing, sending, reports, and the local scheduler)
+    return {"start_s": ready - started, "warm_s": warm_s, "work_s": done - warmed, "cpu_s": cpu, "load": load(),
             "verdicts": dict(zip(result.table["file"], result.table["verdict"]))}
 
 
@@ -74,7 +79,8 @@ def main() -> None:
                 runs.setdefault(workers, []).append(timed_batch(folder, workers))
                 run = runs[workers][-1]
                 print(f"diagnose-batch, {count} damper recordings, {workers} worker(s): {run['work_s']:.1f} s after "
-                      f"the warm-up ({run['warm_s']:.1f} s; {run['start_s']:.1f} s to start the cluster); "
+                      f"the warm-up ({run['warm_s']:.1f} s; {run['start_s']:.1f} s to start the cluster; "
+                      f"{run['cpu_s']:.1f} s CPU in this process: files, reports, the local scheduler); "
                       f"{run['load']}", flush=True)
             one, two = runs[1][-1], runs[2][-1]
             print(f"speed-up 1 -> 2 workers: {one['work_s'] / two['work_s']:.2f}x after the warm-up (goal >= 1.8x), "
@@ -83,6 +89,9 @@ def main() -> None:
 
         if not args.points:
             return
+        from bio2haptic.batch.sweep import parse_vary, run_sweep
+        from bio2haptic.cases import load_case
+
         case = load_case("infusion_medium")
         axes = [parse_vary("Q=5e-11:1.5e-10", case, samples=args.points),
                 parse_vary("kappa=1e-18:1e-16:log", case, samples=args.points)]

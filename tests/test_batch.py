@@ -19,7 +19,8 @@ import pandas as pd
 import pytest
 
 from bio2haptic.batch import cluster as batch_cluster
-from bio2haptic.batch.diagnose import TABLE_COLUMNS, find_recordings
+from bio2haptic.batch.diagnose import TABLE_COLUMNS
+from bio2haptic.batch.inputs import find_recordings
 from bio2haptic.batch.sweep import Axis, sweep_points
 from bio2haptic.cli import main
 

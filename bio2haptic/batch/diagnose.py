@@ -36,7 +36,7 @@ from bio2haptic.cases import load_case
 from kernel.validation import ParameterError
 
 from .cluster import Progress, worker_count
-from .inputs import Job, check_subject, find_recordings, plan_jobs  # noqa: F401 (check_subject, find_recordings: the CLI's)
+from .inputs import Job, plan_jobs
 
 REPORTS = "reports"
 TABLE = "diagnoses"  # diagnoses.parquet and diagnoses.csv
