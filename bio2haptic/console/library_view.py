@@ -3,7 +3,8 @@
 Cases carry no tag field; their tags are read off what the case file already says (kind,
 family, parameter sets, controller, scaling mode, interactive), so they cannot go stale.
 An uploaded case file is checked by the same ``load_case`` as the CLI's and kept in the
-console's folder only when it loads.
+console's folder only when it loads. A selected case shows its figure and its family's
+(figures.py): drawn in the console's worker thread, "rendering" until then.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from .. import atomic
 from ..cases import KINDS, Case, check_library, load_case
 from ..cli import REPORTED_ERRORS, error_message
 from .background import error_html
+from .case_view import png_html
+from .figures import FigureCache, family_members
 
 ALL = "(all)"
 
@@ -64,21 +67,23 @@ def load_upload(filename: str, content_base64: str, keep_dir: Path) -> Case:
 
 
 class LibraryView:
-    def __init__(self, open_case, upload_dir: Path):
-        self.open_case, self.upload_dir = open_case, upload_dir
+    def __init__(self, doc, open_case, upload_dir: Path, figures: FigureCache):
+        self.doc, self.open_case, self.upload_dir, self.figures = doc, open_case, upload_dir, figures
         self.cases = load_library()
         tags = sorted({tag for case in self.cases for tag in case_tags(case)})
         self.kind = Select(title="kind", value=ALL, options=[ALL, *KINDS], width=160)
         self.tag = Select(title="tag", value=ALL, options=[ALL, *tags], width=220)
         self.search = TextInput(title="search title and context", width=260)
         self.source = ColumnDataSource(dict(name=[], kind=[], title=[], tags=[]))
-        self.table = DataTable(source=self.source, width=1100, height=330, index_position=None, columns=[
+        self.table = DataTable(source=self.source, name="library-table", width=1100, height=330, index_position=None, columns=[
             TableColumn(field="name", title="case", width=170), TableColumn(field="kind", title="kind", width=80),
             TableColumn(field="title", title="title", width=470), TableColumn(field="tags", title="tags", width=380)])
-        self.details = Div(width=1100, text="<i>select a case to see its context and sources</i>")
-        self.open_button = Button(label="Open case", button_type="primary", width=160, disabled=True)
-        self.upload = FileInput(accept=".toml", title="or upload a case file (.toml)")
+        self.details = Div(width=1100, name="library-details", text="<i>select a case to see its context and sources</i>")
+        self.open_button = Button(label="Open case", name="open-case", button_type="primary", width=160, disabled=True)
+        self.upload = FileInput(name="upload", accept=".toml", title="or upload a case file (.toml)")
         self.message = Div(width=1100, text="", name="library-message")
+        self.case_figure = Div(width=440, name="library-figure")
+        self.family_figure = Div(width=700, name="library-family")
         for widget in (self.kind, self.tag, self.search):
             widget.on_change("value", lambda attr, old, new: self.refresh())
         self.source.selected.on_change("indices", lambda attr, old, new: self.show_selected())
@@ -88,7 +93,8 @@ class LibraryView:
             self.upload.on_change(name, lambda attr, old, new: self.uploaded())
         self.refresh()
         self.layout = column(Div(text="<h2>Case library</h2>"), row(self.kind, self.tag, self.search), self.table,
-                             self.details, row(self.open_button, self.upload), self.message)
+                             self.details, row(self.open_button, self.upload), self.message,
+                             row(self.case_figure, self.family_figure))
 
     def visible(self) -> list[Case]:
         words = self.search.value.strip().lower()
@@ -114,10 +120,28 @@ class LibraryView:
         self.open_button.disabled = case is None
         if case is None:
             self.details.text = f"<i>{len(self.shown)} of {len(self.cases)} cases shown; select one</i>"
+            self.case_figure.text = self.family_figure.text = ""
             return
+        self.show_figures(case)
         sources = "".join(f"<li>{escape(source)}</li>" for source in case.sources)
         self.details.text = (f"<h3>{escape(case.title)}</h3><p>{escape(case.context)}</p>"
                              f"<b>sources</b><ul>{sources}</ul><b>tags</b> {escape(', '.join(case_tags(case)))}")
+
+    def show_figures(self, case: Case) -> None:
+        """The case's figure and its family's beside it, each "rendering" until drawn."""
+        members = family_members(case, self.cases)
+        self.case_figure.text = f"<i>rendering the figure of {escape(case.name)} ...</i>"
+        self.family_figure.text = (f"<i>rendering the family {escape(case.name.split('_')[0])} "
+                                   f"({len(members)} cases) ...</i>" if len(members) > 1 else "")
+        self.figures.case_figure(case, self.doc, lambda path, error: self._drawn(self.case_figure, case, path, error))
+        if len(members) > 1:
+            self.figures.family_figure(members, self.doc,
+                                       lambda path, error: self._drawn(self.family_figure, case, path, error))
+
+    def _drawn(self, div, case: Case, path, error: str) -> None:
+        if self.selected() is not case:
+            return  # another case was selected meanwhile: its figures are on their way
+        div.text = error_html(error) if error else png_html(path, width=div.width - 8)
 
     def open_selected(self) -> None:
         case = self.selected()
