@@ -68,6 +68,9 @@ HANDLERS["mechanisms"] = _mechanisms
 
 
 # -- console: the case library and the live rig in a browser page -------------------------------
+PAGE_SILENCE_RANGE_S = (0.2, 60.0)  # below 0.2 s a live page's ordinary pauses would stop streams
+
+
 def add_console(commands) -> None:
     console = commands.add_parser(
         "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
@@ -80,6 +83,9 @@ def add_console(commands) -> None:
     console.add_argument("--listen", default="127.0.0.1:8050", metavar="HOST:PORT", help="default 127.0.0.1:8050")
     console.add_argument("--out", type=Path, default=Path("console_runs"), help="folder of recordings, renderings "
                          "and diagnoses (default console_runs)")
+    console.add_argument("--page-silence-s", type=float, default=None, metavar="S",
+                         help="STOP a stream when the page that started it has not answered the server's pings for S "
+                         f"seconds ({PAGE_SILENCE_RANGE_S[0]:g}-{PAGE_SILENCE_RANGE_S[1]:g}; default 3)")
 
 
 def _console(args: argparse.Namespace) -> None:
@@ -90,6 +96,9 @@ def _console(args: argparse.Namespace) -> None:
     from .console.security import parse_listen
 
     parse_listen(args.listen)
+    low, high = PAGE_SILENCE_RANGE_S
+    if args.page_silence_s is not None and not low <= args.page_silence_s <= high:
+        raise ValueError(f"--page-silence-s must be {low:g} to {high:g} s, got {args.page_silence_s:g} s")
     if args.rig is not None:
         protocol.parse_url(args.rig)
     key, problem = None, "no rig key: start the console with --key-file KEY or set BIO2HAPTIC_RIG_KEY"
@@ -97,7 +106,7 @@ def _console(args: argparse.Namespace) -> None:
         key = load_key(args)
     from .console.server import serve
 
-    serve(args.listen, args.rig, key, args.out, key_problem=problem)
+    serve(args.listen, args.rig, key, args.out, key_problem=problem, page_silence_s=args.page_silence_s)
 
 
 HANDLERS["console"] = _console

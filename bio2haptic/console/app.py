@@ -1,7 +1,8 @@
 """The console's document: four tabs (library, case, live, recordings) wired together.
 
 One document per browser page; the stream runner is shared by all of them (one stream at
-a time). A page that is closed, or whose connection is lost, stops the stream it started.
+a time). A page that is closed, or that stops answering the server's pings (heartbeat.py),
+stops the stream it started.
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ from pathlib import Path
 
 from bokeh.models import TabPanel, Tabs
 
+from . import heartbeat
 from .case_view import CaseView
+from .figures import FigureCache
 from .library_view import LibraryView
 from .live_view import LiveView
 from .recordings_view import RecordingsView
@@ -23,6 +26,7 @@ class Settings:
     out_dir: Path  # recordings, renderings, diagnoses and uploaded cases go here
     rig_url: str  # the rig the page offers (it can be edited there)
     runner: StreamRunner
+    figures: FigureCache  # the library's figures, drawn once in one worker thread for every page
 
 
 def build(doc, settings: Settings) -> None:
@@ -37,14 +41,16 @@ def build(doc, settings: Settings) -> None:
         live_view.attach(runner.live)
         tabs.active = 2
 
-    library = LibraryView(open_case, settings.out_dir / "cases")
+    library = LibraryView(doc, open_case, settings.out_dir / "cases", settings.figures)
     case_view = CaseView(doc, settings.out_dir, runner, settings.rig_url, streaming_started)
     recordings_view = RecordingsView(doc, settings.out_dir)
-    live_view = LiveView(doc, runner, recordings_view.refresh)
+    session_id = doc.session_context.id if doc.session_context else ""
+    # a page that goes silent without closing stops its stream too; its pings pace the live plots
+    beat = heartbeat.Heartbeat(doc, runner, session_id)
+    live_view = LiveView(doc, runner, recordings_view.refresh, beat)
     tabs.tabs = [TabPanel(child=library.layout, title="Library"), TabPanel(child=case_view.layout, title="Case"),
                  TabPanel(child=live_view.layout, title="Live"),
                  TabPanel(child=recordings_view.layout, title="Recordings")]
     doc.add_root(tabs)
     doc.title = "bio2haptic console"
-    session_id = doc.session_context.id if doc.session_context else ""
     doc.on_session_destroyed(lambda context: runner.stop_if_owned_by(session_id))

@@ -113,15 +113,15 @@ class CaseView:
         self.case: Case | None = None
         self.reference = None
         self.checks = []
-        self.header = Div(width=1100, text="<h2>Case</h2><i>open a case from the library</i>")
+        self.header = Div(width=1100, name="case-header", text="<h2>Case</h2><i>open a case from the library</i>")
         self.plot_holder = column(Div())
-        self.report = Div(width=1100)
-        self.parameters = Div(width=1100)
+        self.report = Div(width=1100, name="case-report")
+        self.parameters = Div(width=1100, name="case-parameters")
         self.render_button = Button(label="Render on the knob model", width=220, disabled=True)
         self.play_button = Button(label="Play (virtual operator)", width=220, disabled=True)
-        self.rig = TextInput(title="rig", value=rig_url, placeholder="udp://HOST:PORT", width=260)
+        self.rig = TextInput(title="rig", name="rig-address", value=rig_url, placeholder="udp://HOST:PORT", width=260)
         self.force = Checkbox(label="stream even if a check fails")
-        self.stream_button = Button(label="Stream to the rig", button_type="success", width=220, disabled=True)
+        self.stream_button = Button(label="Stream to the rig", name="stream", button_type="success", width=220, disabled=True)
         self.message = Div(width=1100)
         self.output = Div(width=1100)
         self.render_button.on_click(self.render)

@@ -1,9 +1,11 @@
 """Live view while streaming: torque reference and measured torque, duty, tissue state, rig status, STOP.
 
-The page is refreshed every 50 ms (20 Hz) from the runner's decimated telemetry; the 1 kHz
-stream runs in its own thread and never waits for the page. The tissue's state at a
+The page is refreshed every 50 ms (20 Hz) from the runner's decimated telemetry, less often
+when the page is slower than that (a refresh waits while the page's heartbeat is behind);
+the 1 kHz stream runs in its own process and never waits for the page. The tissue's state at a
 sample is the reference's tissue signal and phase at that sample (the reference was made
-from them), since the rig sends torque, duty, coil temperature and flags only.
+from them), since the rig sends torque, duty, coil temperature and flags; knob angle and
+speed, depth or volume are shown too when its telemetry names them (runner.knob_state).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ PERIOD_S = 1e-3
 
 
 class LiveView:
-    def __init__(self, doc, runner, stream_finished):
-        self.doc, self.runner, self.stream_finished = doc, runner, stream_finished
+    def __init__(self, doc, runner, stream_finished, heartbeat):
+        self.doc, self.runner, self.stream_finished, self.heartbeat = doc, runner, stream_finished, heartbeat
         self.live = None
         self.cursor = 0
         self.source = ColumnDataSource(dict(t_s=[], T_ref_Nmm=[], T_Nmm=[], alpha=[], tissue=[]), name="live-telemetry")
@@ -67,8 +69,8 @@ class LiveView:
         if live is None and self.runner.live is not None:
             self.attach(self.runner.live)  # a stream another page started: watch it too
             live = self.live
-        if live is None:
-            return
+        if live is None or (self.heartbeat.behind and not live.done):
+            return  # the page is still busy with the last update: the next one carries both
         new = live.samples[self.cursor:]
         self.cursor += len(new)
         if new:
@@ -87,7 +89,7 @@ class LiveView:
             sample = min(live.samples[-1][0], live.reference.phase.size - 1)
             self.state.text = (f"tissue: <b>{escape(str(live.reference.phase[sample]))}</b>, "
                                f"{live.reference.signal[sample]:.4g} {live.reference.scaling.unit} at model time "
-                               f"{live.reference.model_t_s[sample]:.2f} s")
+                               f"{live.reference.model_t_s[sample]:.2f} s" + _knob_html(live.samples[-1][5]))
         if live.done and not self.stop_button.disabled:
             self.stop_button.disabled = True
             self.stream_finished()
@@ -108,9 +110,16 @@ class LiveView:
             names = [name for bit, name in p.FLAG_NAMES.items() if flags & bit]
             lines.append(f"flags {escape(', '.join(names) or 'none')}; watchdog "
                          f"<b>{'TRIPPED' if flags & p.FLAG_WATCHDOG else 'ok'}</b>")
+        if live.silent_stop:
+            lines.append(f"<span style='color:#b00020;font-weight:bold'>{escape(live.silent_stop)}</span>")
         if live.done:
             result = live.result
             lines.append(f"<span style='color:#b00020;font-weight:bold'>error: {escape(live.error)}</span>" if live.error
                          else f"<b>stream ended</b>{' (stopped)' if result.stopped_by_user else ''}: "
                          f"{result.samples_received} samples received, RMSE {result.rmse_Nmm:.2f} N mm")
         return "<br>".join(lines)
+
+
+def _knob_html(state: dict) -> str:
+    """The knob's angle and speed, the needle's depth, the volume, as the rig's telemetry names them (if it does)."""
+    return "".join(f"; {escape(name)} <b>{value:.4g}</b>" for name, value in state.items())

@@ -30,7 +30,8 @@ def recordings(folder: Path) -> list[dict]:
         rows.append({"file": path.name, "case": summary.get("case", ""), "started": summary.get("started", ""),
                      "received": summary.get("samples_received", ""),
                      "rmse": f"{summary['rmse_Nmm']:.2f}" if "rmse_Nmm" in summary else "",
-                     "stopped": "yes" if summary.get("stopped_by_user") else ("no" if summary else ""),
+                     "stopped": ("page silent" if summary.get("page_silent_stop") else "yes")
+                     if summary.get("stopped_by_user") else ("no" if summary else ""),
                      "diagnosed": "yes" if path.with_name(f"diagnose_{path.stem}.json").exists() else ""})
     return rows
 
@@ -51,7 +52,7 @@ class RecordingsView:
         self.doc, self.folder = doc, folder
         self.source = ColumnDataSource({name: [] for name in self.COLUMNS}, name="recordings")
         titles = {"received": "samples", "rmse": "RMSE [N mm]", "stopped": "stopped by STOP"}
-        self.table = DataTable(source=self.source, width=1100, height=220, index_position=None,
+        self.table = DataTable(source=self.source, name="recordings-table", width=1100, height=220, index_position=None,
                                columns=[TableColumn(field=name, title=titles.get(name, name)) for name in self.COLUMNS])
         self.refresh_button = Button(label="Refresh", width=120)
         self.diagnose_button = Button(label="Diagnose", button_type="primary", width=160, disabled=True,

@@ -22,9 +22,16 @@ from pathlib import Path
 from kernel.validation import ParameterError
 
 from .. import atomic
+from ..rig import protocol
 
 LIVE_EVERY = 10  # one telemetry sample in 10 goes to the page: 100 points/s, plenty for a 20 Hz plot
 REPORT_S = 0.05  # the child reports to the page's process at 20 Hz
+# A page that has not answered the server's ping (heartbeat.py) for this long is gone: STOP
+# (``bio2haptic console --page-silence-s`` sets it). A live page in headless Chromium on the
+# loaded 2-core test machine (load average 12-14) went up to 5.1 s between answers, an idle
+# one answered every 0.1 s (docs/console.md). The rig's own watchdog (40 ms) covers the host,
+# the stream's process; a browser's page cannot promise an answer within 40 ms.
+PAGE_SILENCE_S = 3.0
 
 
 @dataclass
@@ -36,7 +43,7 @@ class Live:
     owner: str  # the Bokeh session that started it
     reference: object  # the TorqueReference streamed: its tissue signal and phase give the tissue's state
     started: float = field(default_factory=time.time)
-    samples: list = field(default_factory=list)  # (sample, T_ref_Nmm, T_Nmm, alpha, flags)
+    samples: list = field(default_factory=list)  # (sample, T_ref_Nmm, T_Nmm, alpha, flags, knob_state)
     phase: str = "starting"  # the host session's phase (bio2haptic.rig.host)
     received: int = 0
     status: object = None  # the rig's last STATUS (protocol.Status)
@@ -44,14 +51,41 @@ class Live:
     result: object = None
     error: str = ""
     done: bool = False
+    answered: float = field(default_factory=time.monotonic)  # the owner page's last answer to a ping
+    answers: int = 0  # the page's answers to the server's pings
+    longest_silence_s: float = 0.0  # the longest gap between two answers of the page
+    silent_stop: str = ""  # why the runner stopped the stream, when the page went silent
+    silent_stop_at: float | None = None  # time.monotonic() (system-wide) when that STOP was sent
 
 
-def _child(reference_Nmm, url: str, key: bytes, record: Path, out, stop_event) -> None:
+KNOB_WORDS = ("angle", "speed", "depth", "volume")  # knob and tissue state fields the page shows when the rig sends them
+
+
+def knob_state(record) -> dict:
+    """The knob's angle and speed, the needle's depth, the infused volume of a telemetry record, when it names them.
+
+    Today's record is five numbers (protocol.TELEMETRY_RECORD: T_meas, alpha, T_ref, coil
+    temperature, flags) and holds none; a record with names (a named tuple, or the
+    protocol's ``TELEMETRY_FIELDS`` if it declares them) shows every field whose name says
+    one of these, with the unit its name carries.
+    """
+    names = getattr(record, "_fields", None) or getattr(protocol, "TELEMETRY_FIELDS", None)
+    named = dict(zip(names, record)) if names and len(names) == len(record) else {}
+    return {name: float(value) for name, value in named.items() if any(word in name for word in KNOB_WORDS)}
+
+
+def _flags(record) -> int:
+    """The record's flags: by name in a named tuple, else the protocol's fifth field."""
+    return int(getattr(record, "flags", record[4]))
+
+
+def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
     """The stream, in the child process: ``stream()`` with a reporter on its callbacks."""
     from ..cli import REPORTED_ERRORS, error_message
     from ..rig.client import stream
     from ..rig.realtime import real_time_priority
 
+    reference_Nmm = inbox.get()
     out.put(("realtime", real_time_priority()))
     batch, session, last = [], [], [0.0]
 
@@ -63,8 +97,9 @@ def _child(reference_Nmm, url: str, key: bytes, record: Path, out, stop_event) -
 
     def on_telemetry(first, records):
         for offset in range(-first % LIVE_EVERY, len(records), LIVE_EVERY):
-            measured, alpha, reference, _, flags = records[offset]
-            batch.append((first + offset, reference, measured, alpha, flags))
+            record = records[offset]
+            measured, alpha, reference = record[:3]  # the protocol's first three fields, whatever follows
+            batch.append((first + offset, reference, measured, alpha, _flags(record), knob_state(record)))
         if time.perf_counter() - last[0] >= REPORT_S:
             report()
 
@@ -81,12 +116,13 @@ def _child(reference_Nmm, url: str, key: bytes, record: Path, out, stop_event) -
 
 
 class StreamRunner:
-    def __init__(self, key: bytes | None, key_problem: str = ""):
+    def __init__(self, key: bytes | None, key_problem: str = "", page_silence_s: float | None = PAGE_SILENCE_S):
         self.key, self.key_problem = key, key_problem
+        self.page_silence_s = page_silence_s  # None: no page watches (a stream started from code)
         self.lock = threading.Lock()
         self.live: Live | None = None
         self.context = multiprocessing.get_context("spawn")  # no fork of a process running an event loop
-        self.stop_event = None
+        self.stop_event = self.inbox = None
         self.thread: threading.Thread | None = None
 
     @property
@@ -107,11 +143,16 @@ class StreamRunner:
             if self.busy:
                 raise ParameterError(f"a stream of {self.live.case} is already running; press STOP first")
             live = self.live = Live(case, Path(record), owner, reference)
-            self.stop_event, out = self.context.Event(), self.context.Queue()
+            # kept by the runner: a queue the parent drops before the child has unpickled it is gone
+            self.stop_event, out, self.inbox = self.context.Event(), self.context.Queue(), self.context.Queue()
             process = self.context.Process(target=_child, name="console-stream", daemon=True,
-                                           args=(reference.torque_Nmm, url, self.key, live.record, out,
-                                                 self.stop_event))
+                                           args=(self.inbox, url, self.key, live.record, out, self.stop_event))
+            # the reference goes through a queue (its own thread writes it): as an argument it
+            # fills the spawn pipe and start() waits seconds, on a loaded machine, for the
+            # child's interpreter to read it, holding up the page's server
+            self.inbox.put(reference.torque_Nmm)
             process.start()
+            live.answered = time.monotonic()  # the page's silence counts from here
             self.thread = threading.Thread(target=self._follow, args=(live, process, out), daemon=True)
             self.thread.start()
         return live
@@ -125,13 +166,29 @@ class StreamRunner:
         if self.live is not None and self.live.owner == owner:
             self.stop()
 
+    def page_answered(self, owner: str) -> None:
+        """The owner page answered a ping: it is still there."""
+        live, now = self.live, time.monotonic()
+        if live is not None and live.owner == owner and not live.done:
+            live.longest_silence_s = max(live.longest_silence_s, now - live.answered)
+            live.answered, live.answers = now, live.answers + 1
+
+    def _check_page(self, live: Live) -> None:
+        """STOP when the page that started the stream has not answered for ``page_silence_s``."""
+        silence = time.monotonic() - live.answered
+        if self.page_silence_s is not None and not live.silent_stop and silence > self.page_silence_s:
+            live.silent_stop = f"the page stopped answering: STOP sent after {silence * 1e3:.0f} ms without an answer"
+            live.silent_stop_at = time.monotonic()
+            self.stop()
+
     def _follow(self, live: Live, process, out) -> None:
         """Take the child's reports into ``live`` until it is done."""
         import queue
 
         while not live.done:
+            self._check_page(live)
             try:
-                message = out.get(timeout=0.5)
+                message = out.get(timeout=REPORT_S)
             except queue.Empty:
                 if not process.is_alive():
                     live.error, live.done = f"the stream's process ended unexpectedly (exit code {process.exitcode})", True
@@ -152,6 +209,8 @@ class StreamRunner:
 def _write_summary(live: Live) -> None:
     """``RUN.json`` beside ``RUN.csv``: the case and the stream's result, for the recordings list."""
     summary = {"case": live.case, "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(live.started)),
-               **asdict(live.result)}
+               **asdict(live.result), "page_answers": live.answers,
+               "page_longest_silence_s": round(live.longest_silence_s, 3),
+               "page_silent_stop": live.silent_stop, "page_silent_stop_monotonic_s": live.silent_stop_at}
     with atomic.outputs() as staging:
         staging.file(live.record.with_suffix(".json")).write_text(json.dumps(summary, indent=2) + "\n")

@@ -17,12 +17,14 @@ from kernel.validation import ParameterError
 
 from . import security
 from .app import Settings, build
-from .runner import StreamRunner
+from .figures import FigureCache
+from .runner import PAGE_SILENCE_S, StreamRunner
 
 UNUSED_SESSION_MS = 100
 
 
-def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_problem: str = ""):
+def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_problem: str = "",
+                page_silence_s: float | None = None):
     """The (not yet started) Bokeh server and the URL to open."""
     from bokeh.application import Application
     from bokeh.application.handlers.function import FunctionHandler
@@ -32,7 +34,7 @@ def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key
     loopback = security.is_loopback(host)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    settings = Settings(out_dir, rig_url or "", StreamRunner(key, key_problem))
+    settings = Settings(out_dir, rig_url or "", StreamRunner(key, key_problem, page_silence_s or PAGE_SILENCE_S), FigureCache(out_dir / "figures"))
     options = dict(port=port, address=host, sign_sessions=True, secret_key=secrets.token_urlsafe(32),
                    check_unused_sessions_milliseconds=UNUSED_SESSION_MS,
                    unused_session_lifetime_milliseconds=UNUSED_SESSION_MS)
@@ -54,9 +56,10 @@ def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key
     return server, url, notice, settings
 
 
-def serve(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_problem: str = "") -> None:
+def serve(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_problem: str = "",
+          page_silence_s: float | None = None) -> None:
     """Run the console until Ctrl-C; a running stream is stopped on the way out."""
-    server, url, notice, settings = make_server(listen, rig_url, key, out_dir, key_problem)
+    server, url, notice, settings = make_server(listen, rig_url, key, out_dir, key_problem, page_silence_s)
     server.start()
     print(f"bio2haptic console on {url} ({notice}); recordings in {out_dir}; Ctrl-C stops", flush=True)
 
@@ -71,4 +74,5 @@ def serve(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key_probl
         settings.runner.stop()
         if settings.runner.thread is not None:
             settings.runner.thread.join(timeout=2.0)
+        settings.figures.close()
         server.stop()
