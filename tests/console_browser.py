@@ -1,7 +1,9 @@
 """Headless Chromium (the system's package) driven by Selenium, for the console's page tests.
 
 Bokeh draws its widgets inside shadow roots, so elements are found by a small script that
-walks them; the clicks and key presses themselves are Selenium's, as a user's would be.
+walks them, from the view of one named model (``in_model``: a few elements, cheap on a
+loaded machine) or from the document; the clicks and key presses themselves are
+Selenium's, as a user's would be.
 """
 
 from __future__ import annotations
@@ -21,8 +23,15 @@ function* walk(root) {
 }
 """
 FIND = WALK + """
-const [selector, text] = arguments;
-for (const el of walk(document)) {
+const [selector, text, name] = arguments;
+let root = document;
+if (name !== null) {  // only inside the view of the model called name
+  const model = window.Bokeh && Bokeh.documents.length ? Bokeh.documents[0].get_model_by_name(name) : null;
+  const view = model ? Bokeh.index.find_one(model) : null;
+  if (!view) return null;
+  root = view.el.shadowRoot || view.el;
+}
+for (const el of walk(root)) {
   if (el.matches(selector) && (text === null || el.textContent.trim() === text)) return el;
 }
 return null;
@@ -47,7 +56,7 @@ def chromium():
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM
     for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                     "--window-size=1200,1100"):
+                     "--window-size=1200,1200"):
         options.add_argument(argument)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     driver.set_script_timeout(120)  # walking the page's shadow roots is slow on a loaded machine
@@ -58,8 +67,8 @@ class Page:
     def __init__(self, driver, timeout_s: float = 60.0):
         self.driver, self.timeout_s = driver, timeout_s
 
-    def find(self, selector: str, text: str | None = None):
-        return self.driver.execute_script(FIND, selector, text)
+    def find(self, selector: str, text: str | None = None, in_model: str | None = None):
+        return self.driver.execute_script(FIND, selector, text, in_model)
 
     def text(self) -> str:
         return self.driver.execute_script(TEXT)
@@ -70,7 +79,7 @@ class Page:
             value = condition()
             if value:
                 return value
-            time.sleep(0.1)
+            time.sleep(0.05)
         raise AssertionError(f"timed out waiting for {what}; the page says: {self.text()[-1500:]}")
 
     def wait_text(self, fragment: str, timeout_s: float | None = None, model: str | None = None) -> str:
@@ -83,14 +92,15 @@ class Page:
     def model_text(self, name: str) -> str:
         """The text the page's Div ``name`` holds (as the browser received it from the server)."""
         return self.driver.execute_script(
+            "if (!window.Bokeh || !Bokeh.documents.length) return '';"
             "const m = Bokeh.documents[0].get_model_by_name(arguments[0]); return m ? m.text : '';", name)
 
-    def click(self, selector: str, text: str | None = None) -> None:
+    def click(self, selector: str, text: str | None = None, in_model: str | None = None) -> None:
         """Click the element; found again if the page redrew it between finding and clicking."""
         from selenium.common.exceptions import StaleElementReferenceException
 
         for _ in range(5):
-            element = self.wait(lambda: self.find(selector, text), f"{selector} {text!r}")
+            element = self.wait(lambda: self.find(selector, text, in_model), f"{selector} {text!r}")
             try:
                 element.click()
                 return
@@ -100,6 +110,7 @@ class Page:
 
     def source_length(self, name: str) -> int:
         return self.driver.execute_script(
+            "if (!window.Bokeh || !Bokeh.documents.length) return 0;"
             "const m = Bokeh.documents[0].get_model_by_name(arguments[0]); return m ? m.get_length() || 0 : 0;", name)
 
     def screenshot(self, path) -> float:

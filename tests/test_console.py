@@ -102,11 +102,17 @@ def console(rig, key, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def page(console):
+def browser():
+    """One headless Chromium for the module's page tests (a second page is a tab of it)."""
     driver = chromium()
-    driver.get(console[0])
-    yield Page(driver)
+    yield driver
     driver.quit()
+
+
+@pytest.fixture(scope="module")
+def page(console, browser):
+    browser.get(console[0])
+    return Page(browser)
 
 
 def wait_for(condition, what: str, timeout_s: float = 30.0):
@@ -116,11 +122,23 @@ def wait_for(condition, what: str, timeout_s: float = 30.0):
         time.sleep(0.02)
 
 
-def summary_of(runs: Path, case: str, count: int = 1, timeout_s: float = 30.0) -> tuple[Path, dict]:
-    """The newest recording of ``case`` and its summary, once ``count`` streams of it ended."""
-    wait_for(lambda: len(list(runs.glob(f"{case}_*.json"))) >= count, f"the summary of the {case} stream", timeout_s)
-    summary = max(runs.glob(f"{case}_*.json"))  # named by their start time
+def summaries(runs: Path, case: str) -> set[Path]:
+    return set(runs.glob(f"{case}_*.json"))
+
+
+def summary_of(runs: Path, case: str, before: set[Path], timeout_s: float = 30.0) -> tuple[Path, dict]:
+    """The recording and summary of the stream of ``case`` that ended after ``before`` was listed."""
+    wait_for(lambda: summaries(runs, case) - before, f"the summary of the {case} stream", timeout_s)
+    summary = max(summaries(runs, case) - before)  # named by their start time
     return summary.with_suffix(".csv"), json.loads(summary.read_text())
+
+
+def start_stream(page) -> None:
+    """Press Stream on the open case and wait until the rig runs it (or it already ended)."""
+    page.click(".bk-tab", "Case", in_model="tabs")
+    page.click("button", "Stream to the rig", in_model="stream")
+    page.wait(lambda: re.search("running <b>yes|stream ended", page.model_text("live-status")),
+              "the rig to run the stream")
 
 
 def stream_and_stop(page, runs: Path, tmp_path: Path) -> tuple[Path, dict]:
@@ -132,39 +150,50 @@ def stream_and_stop(page, runs: Path, tmp_path: Path) -> tuple[Path, dict]:
     from selenium.common.exceptions import ElementClickInterceptedException, ElementNotInteractableException
 
     for attempt in range(1, STREAM_ATTEMPTS + 1):
-        page.click(".bk-tab", "Case")
-        page.click("button", "Stream to the rig")
-        page.wait(lambda: re.search("running <b>yes|stream ended", page.model_text("live-status")),
-                  "the rig to run the stream")
+        before, started = summaries(runs, "needle_slow"), time.monotonic()
+        start_stream(page)
         first = page.wait(lambda: page.source_length("live-telemetry"), "the live plot's first points")
         page.wait(lambda: page.source_length("live-telemetry") > first
                   or "stream ended" in page.model_text("live-status"), "the live plot to update")
+        updated = time.monotonic()
         try:  # at once: on a loaded machine every step of a test browser is slow
-            page.click("button", "STOP")
+            page.click("button", "STOP", in_model="stop")
         except (ElementClickInterceptedException, ElementNotInteractableException):  # the stream had already ended
             pass
+        print(f"stream started, plot updated after {updated - started:.1f} s, STOP pressed after "
+              f"{time.monotonic() - started:.1f} s")
         page.wait_text("stream ended", model="live-status")
         assert page.screenshot(tmp_path / "live.png") > MIN_VARIANCE
-        recording, summary = summary_of(runs, "needle_slow", attempt)
-        if summary["rig_reason"] not in (p.REASON_WATCHDOG, p.REASON_END):
+        recording, summary = summary_of(runs, "needle_slow", before)
+        if summary["rig_reason"] not in (p.REASON_WATCHDOG, p.REASON_END) and not summary["page_silent_stop"]:
             return recording, summary
-        reason = p.REASONS[summary["rig_reason"]]
-        page.wait_text(f"reason {reason}", model="live-status")  # the page says how it ended
+        reason = summary["page_silent_stop"] or p.REASONS[summary["rig_reason"]]
+        page.wait_text(summary["page_silent_stop"] or f"reason {reason}", model="live-status")  # the page says why
         print(f"attempt {attempt}: the stream ended ({reason}) before the test pressed STOP (a loaded machine)")
     raise AssertionError(f"all {STREAM_ATTEMPTS} streams ended before STOP was pressed: too loaded to test STOP")
 
 
+def open_case(page, name: str) -> None:
+    page.click(".bk-tab", "Library", in_model="tabs")
+    page.click(".slick-cell", name, in_model="library-table")
+    page.click("button", "Open case", in_model="open-case")
+    page.wait_text("Perceptual report", model="case-report")
+
+
 def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     runs = console[1]
-    page.wait_text("Case library")
-    page.wait_text("needle_paper_profile")
+    page.click(".slick-cell", "needle_slow", in_model="library-table")  # 50 s long: STOP comes well before its end
+    page.wait_text("Casanova", model="library-details")  # its sources, under the table
+    # its figure and its family's, drawn by the server's worker and kept in its folder
+    page.wait_text("<img", model="library-figure", timeout_s=120.0)
+    page.wait_text("<img", model="library-family", timeout_s=120.0)
+    assert len(list((runs / "figures").glob("case_needle_slow_*.png"))) == 1
+    assert len(list((runs / "figures").glob("family_needle_*.png"))) == 1
     assert page.screenshot(tmp_path / "library.png") > MIN_VARIANCE
 
-    page.click(".slick-cell", "needle_slow")  # 50 s long: STOP comes well before its end
-    page.wait_text("Casanova")  # its sources, under the table
-    page.click("button", "Open case")
-    page.wait_text("Perceptual report")
-    assert re.search(r"needle_brain\.\w+_N_m\S*\s*N m", page.text())  # parameters with their units
+    page.click("button", "Open case", in_model="open-case")
+    page.wait_text("Perceptual report", model="case-report")
+    assert re.search(r"needle_brain\.\w+_N_m\S*\s*N m", html.unescape(page.model_text("case-parameters")))
     assert page.screenshot(tmp_path / "case.png") > MIN_VARIANCE
 
     recording, summary = stream_and_stop(page, runs, tmp_path)
@@ -174,10 +203,13 @@ def test_a_demo_library_case_stream_stop_and_diagnosis(page, console, tmp_path):
     table = pd.read_csv(recording)
     assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
     assert summary["samples_received"] == len(table) < summary["samples_sent"] < 50_021  # ended before its end
+    # the live page answered the server's pings, and no silence stopped its stream
+    print(f"the page answered {summary['page_answers']} pings, longest gap {summary['page_longest_silence_s']} s")
+    assert summary["page_answers"] > 0 and summary["page_silent_stop"] == ""
 
-    page.click(".bk-tab", "Recordings")
-    page.click(".slick-cell", recording.name)
-    page.click("button", "Diagnose")
+    page.click(".bk-tab", "Recordings", in_model="tabs")
+    page.click(".slick-cell", recording.name, in_model="recordings-table")
+    page.click("button", "Diagnose", in_model="diagnose")
     page.wait_text("Diagnosis: verdict", timeout_s=180.0, model="diagnosis")
     assert (runs / f"diagnose_{recording.stem}.json").exists() and (runs / f"diagnose_{recording.stem}.png").exists()
     assert page.screenshot(tmp_path / "diagnosis.png") > MIN_VARIANCE
@@ -192,8 +224,8 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
     bad = tmp_path / "faulty.toml"
     bad.write_text('[case]\ntitle = "x"\ncontext = "y"\nsources = ["z"]\n[model]\nkind = "needel"\n')
     expected = cli_error(capsys, "cases", "show", str(bad)).replace(f"{tmp_path}/", "")
-    page.click(".bk-tab", "Library")
-    upload = page.wait(lambda: page.find("input[type=file]"), "the upload field")
+    page.click(".bk-tab", "Library", in_model="tabs")
+    upload = page.wait(lambda: page.find("input[type=file]", in_model="upload"), "the upload field")
     upload.send_keys(str(bad))
     page.wait_text(f"error: {html.escape(expected)}", model="library-message")
     assert not (console[1] / "cases" / "faulty.toml").exists()
@@ -202,43 +234,100 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
         url = f"udp://127.0.0.1:{silent.getsockname()[1]}"
-        page.click(".slick-cell", "needle_fast")
-        page.click("button", "Open case")
-        page.wait_text("Fast insertion")
-        page.wait_text("Perceptual report")
-        page.click(".bk-tab", "Case")
-        field = page.find("input[placeholder=\"udp://HOST:PORT\"]")  # the rig address
+        open_case(page, "needle_fast")
+        page.click(".bk-tab", "Case", in_model="tabs")
+        field = page.wait(lambda: page.find("input", in_model="rig-address"), "the rig address")
         page.wait(field.is_displayed, "the case view")
         field.clear()
         field.send_keys(url + "\n")
-        page.click("button", "Stream to the rig")
+        page.click("button", "Stream to the rig", in_model="stream")
         message = page.wait_text("no answer from the rig", timeout_s=30.0, model="live-status")
     line = re.search(r"error: (rig at \S+: no answer from the rig[^\n]*?key\?\))", message).group(1)
     assert url in line and "within 1 s" in line
 
 
-def test_closing_the_page_stops_its_stream(console, tmp_path):
-    driver = chromium()
+def test_closing_the_page_stops_its_stream(console, browser):
+    """A second page (a tab of the module's browser) streams, then is closed: the rig is sent STOP."""
+    runs, main_tab = console[1], browser.current_window_handle
+    browser.switch_to.new_window("tab")
     try:
-        other = Page(driver)
+        other = Page(browser)
         for attempt in range(1, STREAM_ATTEMPTS + 1):
-            driver.get(console[0])
-            other.click(".slick-cell", "needle_paper_profile")
-            other.click("button", "Open case")
-            other.wait_text("Perceptual report")
-            other.click("button", "Stream to the rig")
-            other.wait(lambda: re.search("running <b>yes|stream ended", other.model_text("live-status")),
-                       "the rig to run the stream")
-            driver.get("about:blank")  # the page goes away; its session is dropped
+            before = summaries(runs, "needle_paper_profile")
+            browser.get(console[0])
+            open_case(other, "needle_paper_profile")
+            start_stream(other)
+            browser.get("about:blank")  # the page goes away; its session is dropped
             closed = time.monotonic()
-            _, summary = summary_of(console[1], "needle_paper_profile", attempt)
+            _, summary = summary_of(runs, "needle_paper_profile", before)
             if summary["rig_reason"] != p.REASON_WATCHDOG:
                 break
-        print(f"stream stopped {time.monotonic() - closed:.2f} s after the page closed")
+        print(f"stream stopped {time.monotonic() - closed:.2f} s after the page closed"
+              f"{' (its silence noticed first)' if summary['page_silent_stop'] else ''}")
     finally:
-        driver.quit()
+        browser.close()
+        browser.switch_to.window(main_tab)
     assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
     assert summary["samples_received"] < 22_000
+
+
+def chromium_processes(driver) -> list[int]:
+    """The browser's processes: every descendant of its chromedriver (not chromedriver itself)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            pid, rest = stat.read_text().split(" (", 1)
+        except OSError:  # the process ended meanwhile
+            continue
+        children.setdefault(int(rest.rsplit(") ", 1)[1].split()[1]), []).append(int(pid))
+    found, todo = [], [driver.service.process.pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def signal_all(pids: list[int], number) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, number)
+        except ProcessLookupError:
+            pass
+
+
+def test_a_page_that_goes_silent_stops_its_stream(page, console, browser):
+    """The whole browser is frozen (SIGSTOP: its connection stays open, nothing answers, as with a
+    laptop's lid shut or the network gone): the console sends STOP once the page's silence
+    passes the console's page silence (3 s), within the test rig's watchdog time (5 s)."""
+    from console_rig import WATCHDOG_S
+
+    runs = console[1]
+    browser.get(console[0])
+    open_case(page, "needle_slow")
+    for attempt in range(1, STREAM_ATTEMPTS + 1):
+        before = summaries(runs, "needle_slow")
+        start_stream(page)
+        page.wait(lambda: page.driver.execute_script(  # its silence now counts from its last answer
+            "return Bokeh.documents[0].get_model_by_name('heartbeat').pong"), "the page's first answer to a ping")
+        frozen = chromium_processes(browser)
+        signal_all(frozen, signal.SIGSTOP)
+        silent_from = time.monotonic()  # system-wide: the console's STOP time is on the same clock
+        try:
+            _, summary = summary_of(runs, "needle_slow", before, timeout_s=60.0)
+            ended_after = time.monotonic() - silent_from
+        finally:
+            signal_all(frozen, signal.SIGCONT)
+        if summary["rig_reason"] not in (p.REASON_WATCHDOG, p.REASON_END) or summary["page_silent_stop"]:
+            break
+        print(f"attempt {attempt}: the stream ended ({p.REASONS[summary['rig_reason']]}) before the page froze")
+    assert summary["page_silent_stop"].startswith("the page stopped answering")
+    stopped_after = summary["page_silent_stop_monotonic_s"] - silent_from
+    print(f"STOP sent {stopped_after:.2f} s after the browser froze ({summary['page_silent_stop']}); the stream's "
+          f"summary was written {ended_after:.2f} s after it")
+    assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
+    assert 0 < stopped_after < WATCHDOG_S
+    page.wait_text("the page stopped answering", model="live-status")  # thawed, the page says why
 
 
 def test_one_stream_at_a_time_and_no_key_no_stream(tmp_path):
@@ -257,11 +346,37 @@ def test_one_stream_at_a_time_and_no_key_no_stream(tmp_path):
     assert runner.live.done and not (tmp_path / "b.csv").exists()
 
 
+def test_the_runner_stops_a_stream_when_its_page_stops_answering(rig, tmp_path):
+    """A page that answers keeps its stream; once its answers stop, STOP follows the silence."""
+    import threading
+
+    reference = pipeline.prepare_reference(load_case("needle_slow"))[1]
+    runner, answering = StreamRunner(KEY, page_silence_s=0.5), threading.Event()
+    runner.start(reference, rig, tmp_path / "run.csv", "needle_slow", "page")
+
+    def page():
+        while not answering.wait(0.05):
+            runner.page_answered("page")
+            runner.page_answered("another page")  # a page watching: its answers do not count
+
+    threading.Thread(target=page, daemon=True).start()
+    wait_for(lambda: runner.live.received > 1500, "1.5 s of the stream", timeout_s=60.0)
+    answering.set()
+    last_answer = runner.live.answered
+    runner.thread.join(timeout=60)
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert summary["page_silent_stop"].startswith("the page stopped answering")
+    assert summary["page_silent_stop_monotonic_s"] - last_answer >= 0.5
+    assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
+    assert summary["page_answers"] >= 10 and 1500 < summary["samples_received"] < 50_021
+
+
 def test_listen_addresses_and_the_token_rule(capsys):
     assert parse_listen("127.0.0.1:8050") == ("127.0.0.1", 8050)
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and not is_loopback("0.0.0.0")
     for bad in ("8050", "127.0.0.1:", "127.0.0.1:70000", "host:port"):
         assert "--listen must be HOST:PORT" in cli_error(capsys, "console", "--listen", bad)
+    assert cli_error(capsys, "console", "--page-silence-s", "0.01") == "--page-silence-s must be 0.2 to 60 s, got 0.01 s"
     assert "udp://HOST:PORT" in cli_error(capsys, "console", "--rig", "127.0.0.1:9")
 
 

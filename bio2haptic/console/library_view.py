@@ -75,7 +75,7 @@ class LibraryView:
         self.tag = Select(title="tag", value=ALL, options=[ALL, *tags], width=220)
         self.search = TextInput(title="search title and context", width=260)
         self.source = ColumnDataSource(dict(name=[], kind=[], title=[], tags=[]))
-        self.table = DataTable(source=self.source, name="library-table", width=1100, height=330, index_position=None, columns=[
+        self.table = DataTable(source=self.source, name="library-table", width=1100, height=280, index_position=None, columns=[
             TableColumn(field="name", title="case", width=170), TableColumn(field="kind", title="kind", width=80),
             TableColumn(field="title", title="title", width=470), TableColumn(field="tags", title="tags", width=380)])
         self.details = Div(width=1100, name="library-details", text="<i>select a case to see its context and sources</i>")

@@ -32,6 +32,9 @@ REPORT_S = 0.05  # the child reports to the page's process at 20 Hz
 # one answered every 0.1 s (docs/console.md). The rig's own watchdog (40 ms) covers the host,
 # the stream's process; a browser's page cannot promise an answer within 40 ms.
 PAGE_SILENCE_S = 3.0
+# Until the page's first answer after Stream, three times that: the page has just switched to
+# the live tab and draws its plots for the first time, which took over 3 s on that machine.
+FIRST_ANSWER_FACTOR = 3.0
 
 
 @dataclass
@@ -175,8 +178,10 @@ class StreamRunner:
 
     def _check_page(self, live: Live) -> None:
         """STOP when the page that started the stream has not answered for ``page_silence_s``."""
+        if self.page_silence_s is None or live.silent_stop:
+            return
         silence = time.monotonic() - live.answered
-        if self.page_silence_s is not None and not live.silent_stop and silence > self.page_silence_s:
+        if silence > self.page_silence_s * (1.0 if live.answers else FIRST_ANSWER_FACTOR):
             live.silent_stop = f"the page stopped answering: STOP sent after {silence * 1e3:.0f} ms without an answer"
             live.silent_stop_at = time.monotonic()
             self.stop()
