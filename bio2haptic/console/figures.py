@@ -21,8 +21,8 @@ from .. import atomic, plots
 from ..cases import Case
 from ..cli import REPORTED_ERRORS, error_message
 from ..perception import overall
+from .case_view import STATUS_COLOURS
 
-STATUS_COLOURS = {"pass": "#1b7f3b", "warn": "#b26a00", "fail": "#b00020"}
 THUMBNAIL_IN = (5.4, 3.4)  # inches at DPI: 432 x 272 px, about 40 kB
 FAMILY_IN = (8.6, 3.4)
 DPI = 80
@@ -45,10 +45,6 @@ def family_members(case: Case, cases: list[Case]) -> list[Case]:
     """The cases of ``case``'s family (its name's first word, as the library's ``family:`` tag)."""
     family = case.name.split("_")[0]
     return [other for other in cases if other.name.split("_")[0] == family]
-
-
-def _signal_axis_label(reference) -> str:
-    return f"tissue signal [{reference.scaling.unit}]"
 
 
 def draw_case(path: Path, case: Case, reference, checks) -> None:
