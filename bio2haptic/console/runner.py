@@ -28,9 +28,10 @@ LIVE_EVERY = 10  # one telemetry sample in 10 goes to the page: 100 points/s, pl
 REPORT_S = 0.05  # the child reports to the page's process at 20 Hz
 # A page that has not answered the server's ping (heartbeat.py) for this long is gone: STOP
 # (``bio2haptic console --page-silence-s`` sets it). A live page in headless Chromium on the
-# loaded 2-core test machine (load average 12-14) went up to 5.1 s between answers, an idle
-# one answered every 0.1 s (docs/console.md). The rig's own watchdog (40 ms) covers the host,
-# the stream's process; a browser's page cannot promise an answer within 40 ms.
+# loaded 2-core test machine (load average 13-16) answered with gaps up to 0.6-1.5 s, over
+# 3 s when a simulated rig at real-time priority took most of a core; an idle page answered
+# every 0.1 s (docs/console.md). The rig's own watchdog (40 ms) covers the host, the
+# stream's process; a browser's page cannot promise an answer within 40 ms.
 PAGE_SILENCE_S = 3.0
 # Until the page's first answer after Stream, three times that: the page has just switched to
 # the live tab and draws its plots for the first time, which took over 3 s on that machine.
