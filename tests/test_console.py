@@ -376,7 +376,8 @@ def test_listen_addresses_and_the_token_rule(capsys):
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and not is_loopback("0.0.0.0")
     for bad in ("8050", "127.0.0.1:", "127.0.0.1:70000", "host:port"):
         assert "--listen must be HOST:PORT" in cli_error(capsys, "console", "--listen", bad)
-    assert cli_error(capsys, "console", "--page-silence-s", "0.01") == "--page-silence-s must be 0.2 to 60 s, got 0.01 s"
+    assert (cli_error(capsys, "console", "--page-silence-s", "0.01")
+            == "--page-silence-s must be 0.2 to 60 s, got 0.01 s")
     assert "udp://HOST:PORT" in cli_error(capsys, "console", "--rig", "127.0.0.1:9")
 
 

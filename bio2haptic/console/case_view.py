@@ -121,7 +121,8 @@ class CaseView:
         self.play_button = Button(label="Play (virtual operator)", width=220, disabled=True)
         self.rig = TextInput(title="rig", name="rig-address", value=rig_url, placeholder="udp://HOST:PORT", width=260)
         self.force = Checkbox(label="stream even if a check fails")
-        self.stream_button = Button(label="Stream to the rig", name="stream", button_type="success", width=220, disabled=True)
+        self.stream_button = Button(label="Stream to the rig", name="stream", button_type="success", width=220,
+                                    disabled=True)
         self.message = Div(width=1100)
         self.output = Div(width=1100)
         self.render_button.on_click(self.render)

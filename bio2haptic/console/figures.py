@@ -3,8 +3,8 @@
 Drawn from ``pipeline.prepare_reference`` (the reference ``stream`` plays and the checks
 that need no closed loop) with the package's standalone matplotlib figures. Each PNG is
 named by a hash of everything it is drawn from (the case's fields, the files
-``pipeline.case_inputs`` lists, the package version and this module), so an edited case or parameter file
-gets a new figure and an old one is never shown for it. The drawing runs in one worker
+``pipeline.case_inputs`` lists, the package version and this module), so an edited case
+or parameter file gets a new figure and an old one is never shown for it. The drawing runs in one worker
 thread shared by every page of a console: a page asks and is called back, never waits.
 """
 
@@ -26,10 +26,11 @@ from .case_view import STATUS_COLOURS
 THUMBNAIL_IN = (5.4, 3.4)  # inches at DPI: 432 x 272 px, about 40 kB
 FAMILY_IN = (8.6, 3.4)
 DPI = 80
+PREPARED_KEPT = 32  # references kept for the next figure (a family redraws its members')
 
 
 def case_hash(case: Case) -> str:
-    """12 hex digits over the case's fields, the files its reference reads, the package version and this drawing code."""
+    """12 hex digits over the case's fields, the files its reference reads, the package version and this code."""
     from ..pipeline import case_inputs
     from ..provenance import package_version
 
@@ -112,6 +113,8 @@ class FigureCache:
         from ..pipeline import prepare_reference
 
         key = case_hash(case)
+        if len(self.prepared) >= PREPARED_KEPT:  # bounded memory: a console may see many uploads
+            self.prepared.clear()
         if key not in self.prepared:
             _, reference, checks = prepare_reference(case)
             self.prepared[key] = (case, reference, checks)

@@ -75,10 +75,13 @@ class LibraryView:
         self.tag = Select(title="tag", value=ALL, options=[ALL, *tags], width=220)
         self.search = TextInput(title="search title and context", width=260)
         self.source = ColumnDataSource(dict(name=[], kind=[], title=[], tags=[]))
-        self.table = DataTable(source=self.source, name="library-table", width=1100, height=280, index_position=None, columns=[
-            TableColumn(field="name", title="case", width=170), TableColumn(field="kind", title="kind", width=80),
-            TableColumn(field="title", title="title", width=470), TableColumn(field="tags", title="tags", width=380)])
-        self.details = Div(width=1100, name="library-details", text="<i>select a case to see its context and sources</i>")
+        columns = [TableColumn(field="name", title="case", width=170), TableColumn(field="kind", title="kind", width=80),
+                   TableColumn(field="title", title="title", width=470),
+                   TableColumn(field="tags", title="tags", width=380)]
+        self.table = DataTable(source=self.source, name="library-table", width=1100, height=280, index_position=None,
+                               columns=columns)
+        self.details = Div(width=1100, name="library-details",
+                           text="<i>select a case to see its context and sources</i>")
         self.open_button = Button(label="Open case", name="open-case", button_type="primary", width=160, disabled=True)
         self.upload = FileInput(name="upload", accept=".toml", title="or upload a case file (.toml)")
         self.message = Div(width=1100, text="", name="library-message")

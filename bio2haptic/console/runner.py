@@ -62,7 +62,7 @@ class Live:
     silent_stop_at: float | None = None  # time.monotonic() (system-wide) when that STOP was sent
 
 
-KNOB_WORDS = ("angle", "speed", "depth", "volume")  # knob and tissue state fields the page shows when the rig sends them
+KNOB_WORDS = ("angle", "speed", "depth", "volume")  # knob and tissue fields shown when the rig sends them
 
 
 def knob_state(record) -> dict:

@@ -34,7 +34,8 @@ def make_server(listen: str, rig_url: str, key: bytes | None, out_dir: Path, key
     loopback = security.is_loopback(host)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    settings = Settings(out_dir, rig_url or "", StreamRunner(key, key_problem, page_silence_s or PAGE_SILENCE_S), FigureCache(out_dir / "figures"))
+    settings = Settings(out_dir, rig_url or "", StreamRunner(key, key_problem, page_silence_s or PAGE_SILENCE_S),
+                        FigureCache(out_dir / "figures"))
     options = dict(port=port, address=host, sign_sessions=True, secret_key=secrets.token_urlsafe(32),
                    check_unused_sessions_milliseconds=UNUSED_SESSION_MS,
                    unused_session_lifetime_milliseconds=UNUSED_SESSION_MS)
