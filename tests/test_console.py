@@ -260,15 +260,16 @@ def test_closing_the_page_stops_its_stream(console, browser):
             browser.get("about:blank")  # the page goes away; its session is dropped
             closed = time.monotonic()
             _, summary = summary_of(runs, "needle_paper_profile", before)
-            if summary["rig_reason"] != p.REASON_WATCHDOG:
+            if summary["rig_reason"] != p.REASON_WATCHDOG and not summary["page_silent_stop"]:
                 break
-        print(f"stream stopped {time.monotonic() - closed:.2f} s after the page closed"
-              f"{' (its silence noticed first)' if summary['page_silent_stop'] else ''}")
+            print(f"attempt {attempt}: the stream ended before the page closed "
+                  f"({summary['page_silent_stop'] or 'watchdog'}; a loaded machine)")
+        print(f"stream stopped {time.monotonic() - closed:.2f} s after the page closed")
     finally:
         browser.close()
         browser.switch_to.window(main_tab)
     assert summary["stopped_by_user"] and summary["rig_reason"] == p.REASON_STOPPED
-    assert summary["samples_received"] < 22_000
+    assert not summary["page_silent_stop"] and summary["samples_received"] < 22_000
 
 
 def chromium_processes(driver) -> list[int]:
@@ -303,13 +304,15 @@ def test_a_page_that_goes_silent_stops_its_stream(page, console, browser):
     from console_rig import WATCHDOG_S
 
     runs = console[1]
-    browser.get(console[0])
-    open_case(page, "needle_slow")
+    open_case(page, "needle_slow")  # the module's page, back in front
+
+    def answers() -> int:
+        return page.driver.execute_script("return Bokeh.documents[0].get_model_by_name('heartbeat').pong")
+
     for attempt in range(1, STREAM_ATTEMPTS + 1):
-        before = summaries(runs, "needle_slow")
+        before, answered = summaries(runs, "needle_slow"), answers()
         start_stream(page)
-        page.wait(lambda: page.driver.execute_script(  # its silence now counts from its last answer
-            "return Bokeh.documents[0].get_model_by_name('heartbeat').pong"), "the page's first answer to a ping")
+        page.wait(lambda: answers() > answered, "the page's first answer to a ping of this stream")
         frozen = chromium_processes(browser)
         signal_all(frozen, signal.SIGSTOP)
         silent_from = time.monotonic()  # system-wide: the console's STOP time is on the same clock
