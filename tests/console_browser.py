@@ -96,15 +96,24 @@ class Page:
             "const m = Bokeh.documents[0].get_model_by_name(arguments[0]); return m ? m.text : '';", name)
 
     def click(self, selector: str, text: str | None = None, in_model: str | None = None) -> None:
-        """Click the element; found again if the page redrew it between finding and clicking."""
-        from selenium.common.exceptions import StaleElementReferenceException
+        """Click the element; found again if the page redrew or moved it between finding and clicking.
 
-        for _ in range(5):
+        A click another element would take (the page's layout still settling) is tried again
+        up to five times, then raised as Selenium raised it.
+        """
+        from selenium.common.exceptions import ElementClickInterceptedException, StaleElementReferenceException
+
+        for attempt in range(5):
             element = self.wait(lambda: self.find(selector, text, in_model), f"{selector} {text!r}")
             try:
+                self.driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", element)
                 element.click()
                 return
             except StaleElementReferenceException:
+                time.sleep(0.2)
+            except ElementClickInterceptedException:
+                if attempt == 4:
+                    raise
                 time.sleep(0.2)
         raise AssertionError(f"{selector} {text!r} was redrawn at every click")
 

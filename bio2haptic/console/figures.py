@@ -153,6 +153,8 @@ class FigureCache:
 
     @staticmethod
     def _answer(doc, done, future) -> None:
+        if future.cancelled():  # the console is stopping: no page to answer
+            return
         error = future.exception()
         if error is None:
             result = (future.result(), "")
