@@ -235,11 +235,7 @@ def test_bad_input_from_the_page_gets_the_cli_message(page, console, tmp_path, c
         silent.bind(("127.0.0.1", 0))
         url = f"udp://127.0.0.1:{silent.getsockname()[1]}"
         open_case(page, "needle_fast")
-        page.click(".bk-tab", "Case", in_model="tabs")
-        field = page.wait(lambda: page.find("input", in_model="rig-address"), "the rig address")
-        page.wait(field.is_displayed, "the case view")
-        field.clear()
-        field.send_keys(url + "\n")
+        set_rig_address(page, url)
         page.click("button", "Stream to the rig", in_model="stream")
         message = page.wait_text("no answer from the rig", timeout_s=30.0, model="live-status")
     line = re.search(r"error: (rig at \S+: no answer from the rig[^\n]*?key\?\))", message).group(1)
@@ -297,7 +293,15 @@ def signal_all(pids: list[int], number) -> None:
             pass
 
 
-def test_a_page_that_goes_silent_stops_its_stream(page, console, browser):
+def set_rig_address(page, url: str) -> None:
+    page.click(".bk-tab", "Case", in_model="tabs")
+    field = page.wait(lambda: page.find("input", in_model="rig-address"), "the rig address")
+    page.wait(field.is_displayed, "the case view")
+    field.clear()
+    field.send_keys(url + "\n")
+
+
+def test_a_page_that_goes_silent_stops_its_stream(page, console, browser, rig):
     """The whole browser is frozen (SIGSTOP: its connection stays open, nothing answers, as with a
     laptop's lid shut or the network gone): the console sends STOP once the page's silence
     passes the console's page silence (3 s), within the test rig's watchdog time (5 s)."""
@@ -305,6 +309,7 @@ def test_a_page_that_goes_silent_stops_its_stream(page, console, browser):
 
     runs = console[1]
     open_case(page, "needle_slow")  # the module's page, back in front
+    set_rig_address(page, rig)  # the bad-input test left a silent address there
 
     def answers() -> int:
         return page.driver.execute_script("return Bokeh.documents[0].get_model_by_name('heartbeat').pong")
