@@ -68,3 +68,51 @@ def test_export_interactive_cli_and_bad_input(tmp_path, capsys):
     error = capsys.readouterr().err
     assert "no [interactive] table" in error and len(error.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(COMPILER is None, reason="no C compiler on this machine")
+@pytest.mark.parametrize("case_name, turns, changes", [
+    ("needle_interactive", 1.6, {"pia_arachnoid.rupture_force_N": 0.08, "white_matter.cutting_force_N": 0.04,
+                                 "lead_m_per_turn": 0.004}),
+    ("infusion_interactive", 4.0, {"permeability_m2": 3e-17, "backflow_opening_Pa": 800.0})])
+def test_tissue_parameters_are_a_run_time_vector_equal_to_python(tmp_path, case_name, turns, changes):
+    """Another tissue through the same compiled step: C with the vector equals the Python step with it;
+    a value outside its declared range is refused by the C step and by the host's check."""
+    from bio2haptic.interactive.export_c import core_function
+    from kernel.validation import ParameterError
+
+    interactive = play.interactive_for(load_case(case_name))
+    names, vector = interactive.parameters, interactive.parameter_vector()
+    assert len(names) > 5 and set(changes) <= set(names)  # the tissue's values are in the vector
+    for name, value in changes.items():
+        vector[names.index(name)] = value
+    interactive.check_parameters(vector)
+    export_interactive_c(case_name, interactive, tmp_path)
+    binary = tmp_path / "interactive_example"
+    subprocess.run([COMPILER, "-std=c99", "-O2", "-Wall", "-Werror", *(str(tmp_path / name) for name in
+                    ("example_main.c", "interactive.c", "interactive_core.c")), "-lm", "-o", str(binary)],
+                   check=True, capture_output=True)
+    theta, omega, measured = _knob_motion(2000, turns, seed=4)
+    lines = "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(theta.tolist(), omega.tolist(), measured.tolist()))
+    run = subprocess.run([str(binary), *map(repr, vector)], input=lines, capture_output=True, text=True, check=True)
+    from_c = np.array([[float(value) for value in line.split(",")] for line in run.stdout.splitlines()])
+    function = core_function(interactive)
+    state = np.array(interactive.initial_state(), dtype=float)
+    state[0] = vector[1] if interactive.mode == "needle" else state[0]  # depth at θ = 0 from this z0
+    python = np.empty_like(from_c)
+    for k in range(theta.size):
+        new_state, outputs = function(state, [theta[k], omega[k], measured[k]], vector)
+        state, python[k] = np.asarray(new_state).ravel(), np.asarray(outputs).ravel()
+    scale = np.maximum(np.max(np.abs(python), axis=0), 1e-30)
+    np.testing.assert_allclose(from_c / scale, python / scale, rtol=0, atol=1e-9)
+    case_run, _ = RolledStep(interactive.step_function).run(interactive.initial_state(),
+                                                            np.vstack([theta, omega, measured]))
+    signal = interactive.outputs.index("F_N" if interactive.mode == "needle" else "p_Pa")
+    assert np.max(np.abs(python[:, signal] - case_run[signal])) > 1e-3 * np.max(np.abs(case_run[signal]))  # it mattered
+    bad = list(vector)
+    bad[-1] = -1.0  # every tissue value here is non-negative by its declared range
+    refused = subprocess.run([str(binary), *map(repr, bad)], input="0,0,0\n", capture_output=True, text=True)
+    assert refused.returncode == 2 and names[-1] in refused.stderr and refused.stdout == ""
+    with pytest.raises(ParameterError, match=names[-1].replace(".", r"\.")):
+        interactive.check_parameters(bad)
+    assert subprocess.run([str(binary), "0.005"], input="", capture_output=True, text=True).returncode == 2

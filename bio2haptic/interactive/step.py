@@ -17,6 +17,7 @@ push against (elastic recoil, relaxation during a hold) is unrenderable.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -34,10 +35,11 @@ from ..control import hhc
 from ..control.hhc import HHCParameters
 from ..control.tables import HHCTables
 from ..reference import MOMENT_ARM_MM, Scaling
+from . import session_parameters
 
 INPUTS = ("theta_rad", "omega_rad_s", "T_meas_Nmm")
-# The session's parameters the exported step takes at run time (the tissue is compiled in): the
-# mapping, then the scaling (docs/interactive.md, "C export").
+# The session's parameters the exported step takes at run time: the mapping, then the scaling, then
+# the tissue values the step depends on (session_parameters; docs/interactive.md, "C export").
 PARAMETERS = ("lead_m_per_turn", "z0_m", "gain", "torque_low_Nmm", "torque_high_Nmm")
 SCALING_PARAMETERS = ("gain", "torque_low_Nmm", "torque_high_Nmm")
 OUTPUTS = ("z_m", "v_m_s", "F_N", "phase", "T_ref_Nmm", "T_cmd_Nmm", "unrenderable_Nmm", "unrenderable",
@@ -120,7 +122,7 @@ def brake_render(signal, speed, moving, measured, release, controller_state, sca
 
 
 def interactive_step(state, inputs, model: NeedleModel, driver: NeedleDriver, scaling: Scaling,
-                     controller: HHCParameters, tables: HHCTables, dt_s: float, ops):
+                     controller: HHCParameters, tables: HHCTables, dt_s: float, ops, tissue=None):
     """One control period of the interactive needle driver: ``(state, outputs)``.
 
     Parameters
@@ -134,13 +136,15 @@ def interactive_step(state, inputs, model: NeedleModel, driver: NeedleDriver, sc
     model, driver, scaling, controller, tables, dt_s
         The tissue, the angle→depth mapping, the case's (physical) scaling, Table II,
         the HHC tables and the control period [s].
+    tissue
+        The tissue's values in place of ``model.tissue`` (a :func:`.session_parameters.needle_view`).
 
     Returns
     -------
     state, outputs
         Outputs follow :data:`OUTPUTS`.
     """
-    tissue, mechanisms = model.tissue, model.mechanisms
+    tissue, mechanisms = model.tissue if tissue is None else tissue, model.mechanisms
     needle_size = len(model.initial_state(0.0).values)
     z_prev, stick_time = state[0], state[1]
     needle_state, controller_state = list(state[2:2 + needle_size]), list(state[2 + needle_size:])
@@ -171,7 +175,6 @@ class InteractiveNeedle:
 
     mode = "needle"
     outputs = OUTPUTS
-    parameters = PARAMETERS
     model: NeedleModel
     driver: NeedleDriver
     scaling: Scaling
@@ -190,23 +193,64 @@ class InteractiveNeedle:
         z = float(self.driver.depth_m(theta_rad))
         return [z, 0.0, *self.model.initial_state(z).values, *hhc.initial_state(self.controller)]
 
+    @cached_property
+    def tissue_entries(self) -> list[session_parameters.Entry]:
+        """The tissue values the step depends on, with their declared ranges (the rest of the vector)."""
+        state = ca.SX.sym("state", len(self.initial_state()))
+        inputs = ca.SX.sym("inputs", len(INPUTS))
+
+        def build(symbols):
+            tissue = session_parameters.needle_view(self.model.tissue, symbols)
+            new_state, outputs = interactive_step(ca.vertsplit(state), ca.vertsplit(inputs), self.model, self.driver,
+                                                  self.scaling, self.controller, self.tables, self.dt_s, CasadiMath,
+                                                  tissue=tissue)
+            return ca.vertcat(*new_state, *outputs)
+
+        return session_parameters.used(session_parameters.needle_candidates(self.model.tissue), build)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """Names of the run-time parameter vector: :data:`PARAMETERS`, then the tissue's."""
+        return (*PARAMETERS, *(entry.name for entry in self.tissue_entries))
+
+    @property
+    def parameter_bounds(self) -> tuple:
+        return (*session_parameters.NEEDLE_MAPPING, *session_parameters.SCALING,
+                *(entry.bounds for entry in self.tissue_entries))
+
     def parameter_vector(self) -> list[float]:
-        """The case's values of :data:`PARAMETERS`."""
+        """The case's values of :attr:`parameters`."""
         return [self.driver.lead_m_per_turn, self.driver.z0_m,
-                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS]]
+                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS],
+                *[entry.value for entry in self.tissue_entries]]
+
+    def check_parameters(self, vector) -> list[float]:
+        """``vector`` if each value is in its range and the tissue it describes is valid; else ParameterError."""
+        values = session_parameters.check_vector(self.parameters, self.parameter_bounds, vector)
+        NeedleDriver(values[0], values[1])
+        Scaling(mode="physical", signal="force", **dict(zip(SCALING_PARAMETERS, values[2:5])))
+        tissue = self.model.tissue
+        named = dict(zip(self.parameters[len(PARAMETERS):], values[len(PARAMETERS):]))
+        layers = tuple(dataclasses.replace(layer, **{key.split(".", 1)[1]: value for key, value in named.items()
+                                                     if key.split(".", 1)[0] == layer.name})
+                       for layer in tissue.layers)
+        dataclasses.replace(tissue, layers=layers, **{key: value for key, value in named.items() if "." not in key})
+        return values
 
     def step(self, state, inputs, ops=PythonMath, parameters=None):
         """One sample in plain Python (``ops=PythonMath``) or over another math namespace; ``parameters``
-        (:data:`PARAMETERS`, numbers or symbols) replace the case's mapping and scaling."""
+        (:attr:`parameters`, numbers or symbols) replace the case's mapping, scaling and tissue."""
         if ops is PythonMath:
             state, inputs = [float(value) for value in state], [float(value) for value in inputs]
-        driver, scaling = self.driver, self.scaling
+        driver, scaling, tissue = self.driver, self.scaling, None
         if parameters is not None:
             lead, z0 = parameters[0], parameters[1]
             driver = SimpleNamespace(z0_m=z0, m_per_rad=lead / (2.0 * math.pi))
-            scaling = session_scaling(self.scaling, parameters[2:])
+            scaling = session_scaling(self.scaling, parameters[2:len(PARAMETERS)])
+            tissue = session_parameters.needle_view(self.model.tissue, dict(zip(
+                self.parameters[len(PARAMETERS):], parameters[len(PARAMETERS):])))
         return interactive_step(state, inputs, self.model, driver, scaling, self.controller, self.tables,
-                                self.dt_s, ops)
+                                self.dt_s, ops, tissue=tissue)
 
     @cached_property
     def step_function(self) -> ca.Function:

@@ -16,6 +16,7 @@ Passivity as for the needle (:func:`.step.brake_render`): the pressure resists p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -31,6 +32,7 @@ from ..control import hhc
 from ..control.hhc import HHCParameters
 from ..control.tables import HHCTables
 from ..reference import Scaling
+from . import session_parameters
 from .step import INPUTS, SCALING_PARAMETERS, brake_render, session_scaling
 
 # Nominal inner diameters [mm] (Hamilton 1700/1000 gastight series; BD plastic Luer-lock) as the
@@ -117,29 +119,38 @@ def tridiagonal_solve(sub, diagonal, sup, rhs):
     return solution[::-1]
 
 
-def implicit_euler_function(model: InfusionModel, dt_s: float, iterations: int = NEWTON_ITERATIONS) -> ca.Function:
+def implicit_euler_function(model: InfusionModel, dt_s: float, iterations: int = NEWTON_ITERATIONS,
+                            tissue_names: tuple[str, ...] = ()) -> ca.Function:
     """``(p_old [Pa], Q [m³/s]) -> (p_new [Pa], [drained, backflow] [m³/s])``: one implicit-Euler step
-    C·(p − p_old)/dt = net(p, Q) of the model's own balance, by ``iterations`` Newton steps."""
+    C·(p − p_old)/dt = net(p, Q) of the model's own balance, by ``iterations`` Newton steps.
+
+    With ``tissue_names`` (of :data:`.session_parameters.INFUSION_RUN_TIME`) those values are a
+    third input, in that order, instead of the model's own."""
     unsupported = sorted(set(model.mechanisms) - SUPPORTED_MECHANISMS)
     if unsupported:
         raise ParameterError(f"the online syringe step supports the mechanisms {sorted(SUPPORTED_MECHANISMS)}; "
                              f"this case also switches on {unsupported}")
     n = model.unknowns
     pressure, old, flow = ca.SX.sym("p_Pa", n), ca.SX.sym("p_old_Pa", n), ca.SX.sym("Q_m3_s")
-    net, drained, backflow = model.net_inflow(pressure, flow)
-    capacitance = model.capacitance_m3_Pa
+    tissue = ca.SX.sym("tissue", len(tissue_names))
+    balance = model if not tissue_names else session_parameters.infusion_view(
+        model, dict(zip(tissue_names, ca.vertsplit(tissue))))
+    # net_inflow reads only the balance's values (parameters, law, grid, conductances): the view has them
+    net, drained, backflow = InfusionModel.net_inflow(balance, pressure, flow)
+    capacitance = balance.capacitance_m3_Pa
     residual = capacitance * (pressure - old) / dt_s - net
     jacobian = ca.jacobian(residual, pressure)
     bands = (ca.vertcat(0.0, *[jacobian[i, i - 1] for i in range(1, n)]), ca.diag(jacobian),
              ca.vertcat(*[jacobian[i, i + 1] for i in range(n - 1)], 0.0))
-    linearised = ca.Function("residual_bands", [pressure, old, flow], [residual, *bands])
+    linearised = ca.Function("residual_bands", [pressure, old, flow, tissue], [residual, *bands])
     iterate = old
     for _ in range(iterations):
-        r, sub, diagonal, sup = linearised(iterate, old, flow)
+        r, sub, diagonal, sup = linearised(iterate, old, flow, tissue)
         correction = tridiagonal_solve(ca.vertsplit(sub), ca.vertsplit(diagonal), ca.vertsplit(sup), ca.vertsplit(r))
         iterate = iterate - ca.vertcat(*correction)
-    outflows = ca.Function("outflows", [pressure, flow], [ca.vertcat(drained, backflow)])(iterate, flow)
-    return ca.Function("infusion_implicit_euler", [old, flow], [iterate, outflows])
+    outflows = ca.Function("outflows", [pressure, flow, tissue], [ca.vertcat(drained, backflow)])(iterate, flow, tissue)
+    inputs = [old, flow, tissue] if tissue_names else [old, flow]
+    return ca.Function("infusion_implicit_euler", inputs, [iterate, outflows])
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,7 +159,6 @@ class InteractiveSyringe:
 
     mode = "syringe"
     outputs = OUTPUTS
-    parameters = PARAMETERS
     model: InfusionModel
     driver: SyringeDriver
     scaling: Scaling
@@ -174,29 +184,73 @@ class InteractiveSyringe:
         """Tissue at rest (zero pressure), nothing refluxed; HHC at rest."""
         return [*np.zeros(self.model.unknowns), 0.0, *hhc.initial_state(self.controller)]
 
+    @cached_property
+    def tissue_entries(self) -> list[session_parameters.Entry]:
+        """The infusion values the step depends on, with their declared ranges (the rest of the vector)."""
+        candidates = session_parameters.infusion_candidates(self.model)
+
+        def build(symbols):
+            view = session_parameters.infusion_view(self.model, symbols)
+            pressure = ca.SX.sym("p", self.model.unknowns)
+            net, drained, backflow = InfusionModel.net_inflow(view, pressure, ca.SX.sym("Q"))
+            return ca.vertcat(net, view.capacitance_m3_Pa, backflow)
+
+        return session_parameters.used(candidates, build)
+
+    @cached_property
+    def parametrised_infusion_step(self) -> ca.Function:
+        """:attr:`infusion_step` with the tissue values of :attr:`tissue_entries` as a third input."""
+        return implicit_euler_function(self.model, self.dt_s,
+                                       tissue_names=tuple(entry.name for entry in self.tissue_entries))
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """Names of the run-time parameter vector: :data:`PARAMETERS`, then the tissue's."""
+        return (*PARAMETERS, *(entry.name for entry in self.tissue_entries))
+
+    @property
+    def parameter_bounds(self) -> tuple:
+        return (*session_parameters.SYRINGE_MAPPING, *session_parameters.SCALING,
+                *(entry.bounds for entry in self.tissue_entries))
+
     def parameter_vector(self) -> list[float]:
-        """The case's values of :data:`PARAMETERS`."""
+        """The case's values of :attr:`parameters`."""
         return [self.driver.lead_m_per_turn, self.driver.plunger_area_m2,
-                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS]]
+                *[getattr(self.scaling, name) for name in SCALING_PARAMETERS],
+                *[entry.value for entry in self.tissue_entries]]
+
+    def check_parameters(self, vector) -> list[float]:
+        """``vector`` if each value is in its range and the tissue it describes is valid; else ParameterError."""
+        values = session_parameters.check_vector(self.parameters, self.parameter_bounds, vector)
+        Scaling(mode="physical", signal="pressure", **dict(zip(SCALING_PARAMETERS, values[2:5])))
+        dataclasses.replace(self.model.parameters, **dict(zip(self.parameters[len(PARAMETERS):],
+                                                               values[len(PARAMETERS):])))
+        return values
 
     def step(self, state, inputs, ops=CasadiMath, parameters=None):
         """One sample on CasADi symbols: ``(state, outputs)`` as :data:`OUTPUTS`; ``parameters``
-        (:data:`PARAMETERS`) replace the case's mapping and scaling."""
+        (:attr:`parameters`) replace the case's mapping, scaling and tissue."""
         n = self.model.unknowns
         pressure, backflow_volume, controller_state = state[:n], state[n], list(state[n + 1:])
         theta, omega, measured = inputs
         m3_per_rad, scaling = self.driver.m3_per_rad, self.scaling
-        if parameters is not None:
-            m3_per_rad = parameters[0] * parameters[1] / (2.0 * math.pi)
-            scaling = session_scaling(self.scaling, parameters[2:])
         flow = m3_per_rad * omega
-        new_pressure, outflows = self.infusion_step(ca.vertcat(*pressure), flow)
+        if parameters is None:
+            new_pressure, outflows = self.infusion_step(ca.vertcat(*pressure), flow)
+        else:
+            m3_per_rad = parameters[0] * parameters[1] / (2.0 * math.pi)
+            scaling = session_scaling(self.scaling, parameters[2:len(PARAMETERS)])
+            flow = m3_per_rad * omega
+            new_pressure, outflows = self.parametrised_infusion_step(ca.vertcat(*pressure), flow,
+                                                                     ca.vertcat(*parameters[len(PARAMETERS):]))
         tip, backflow = new_pressure[0], outflows[1]
         moving = ops.fabs(omega) > STICK_SPEED_RAD_S
         controller_new, reference, command, unrenderable, alpha = brake_render(
             tip, omega, moving, measured, 0.0, controller_state, scaling, self.controller, self.tables, ops)
         # the track is open above its opening pressure (the backflow mechanism's softplus is centred there)
-        track_open = "backflow" in self.model.mechanisms and tip > self.model.parameters.backflow_opening_Pa
+        opening = self.model.parameters.backflow_opening_Pa if parameters is None else dict(
+            zip(self.parameters, parameters)).get("backflow_opening_Pa", self.model.parameters.backflow_opening_Pa)
+        track_open = "backflow" in self.model.mechanisms and tip > opening
         phase = ops.where(ops.all_of(track_open, flow >= 0.0), 3.0,
                           ops.where(moving, ops.where(flow > 0.0, 1.0, 2.0), 0.0))
         backflow_volume = backflow_volume + self.dt_s * backflow
