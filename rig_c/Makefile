@@ -7,6 +7,8 @@
 #                   libFuzzer if clang is there, else its own random driver
 #   make O=DIR      build somewhere else; HHC_DIR=DIR to link an HHC exported beforehand
 #                   (`bio2haptic export-c --tables ... --out DIR`); CC=... for a cross compiler
+#   INTERACTIVE_DIR=DIR  link the interactive step of a case (`bio2haptic export-c --interactive CASE
+#                   --out DIR`): the rig then accepts CONFIGURE for that case (docs/rig-protocol.md)
 #
 # Needs a C99 compiler and OpenSSL 3's libcrypto with its headers (Debian: libssl-dev).
 
@@ -24,9 +26,16 @@ RELEASE = -O2 -fPIC
 DEBUG = -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=all
 LDLIBS = $(OPENSSL_LIBS) -lm
 
-SOURCES = src/rig.c src/wire.c src/mac.c src/controllers.c
-HEADERS = include/b2h_rig.h src/wire.h src/mac.h $(HHC_DIR)/hhc.h
+SOURCES = src/rig.c src/wire.c src/mac.c src/controllers.c src/interactive_mode.c
+HEADERS = include/b2h_rig.h src/wire.h src/mac.h src/interactive_mode.h $(HHC_DIR)/hhc.h
 HHC = $(HHC_DIR)/hhc.c $(HHC_DIR)/hhc_core.c
+INTERACTIVE_OBJECTS =
+ifneq ($(INTERACTIVE_DIR),)
+CPPFLAGS += -DB2H_INTERACTIVE -I$(INTERACTIVE_DIR)
+HEADERS += $(INTERACTIVE_DIR)/interactive.h
+HHC += $(INTERACTIVE_DIR)/interactive.c $(INTERACTIVE_DIR)/interactive_core.c
+INTERACTIVE_OBJECTS = interactive.o interactive_core.o
+endif
 
 .PHONY: all check bench fuzz clean
 all: $(O)/libb2h_rig.a $(O)/libb2h_rig.so
@@ -49,7 +58,15 @@ $(O)/debug/hhc.o $(O)/debug/hhc_core.o: $(O)/debug/%.o: $(HHC_DIR)/%.c $(HEADERS
 	@mkdir -p $(@D)
 	$(CC) $(WARN) -Wno-unused-parameter $(DEBUG) $(CPPFLAGS) -c $< -o $@
 
-OBJECTS = $(patsubst src/%.c,%.o,$(SOURCES)) hhc.o hhc_core.o
+# The generated interactive step, as the HHC: CasADi's unused parameters let through, for it only.
+$(O)/release/interactive.o $(O)/release/interactive_core.o: $(O)/release/%.o: $(INTERACTIVE_DIR)/%.c $(HEADERS)
+	@mkdir -p $(@D)
+	$(CC) $(WARN) -Wno-unused-parameter $(RELEASE) $(CPPFLAGS) -c $< -o $@
+$(O)/debug/interactive.o $(O)/debug/interactive_core.o: $(O)/debug/%.o: $(INTERACTIVE_DIR)/%.c $(HEADERS)
+	@mkdir -p $(@D)
+	$(CC) $(WARN) -Wno-unused-parameter $(DEBUG) $(CPPFLAGS) -c $< -o $@
+
+OBJECTS = $(patsubst src/%.c,%.o,$(SOURCES)) hhc.o hhc_core.o $(INTERACTIVE_OBJECTS)
 
 $(O)/libb2h_rig.a: $(addprefix $(O)/release/,$(OBJECTS))
 	$(AR) rcs $@ $^

@@ -23,6 +23,8 @@ import casadi as ca
 from kernel.ops import CasadiMath
 
 from ..control.export_c import write_sources
+from ..rig.interactive import SIGNALS
+from ..rig.protocol import MODES, layout_id
 from .step import INPUTS
 
 CORE = "bio2haptic_interactive_core"
@@ -75,6 +77,12 @@ def _header(case_name: str, interactive) -> str:
 #define B2H_PARAMETER_SIZE {len(interactive.parameters)}
 #define B2H_OUTPUT_SIZE {len(interactive.outputs)}
 #define B2H_SAMPLE_TIME_S {interactive.dt_s!r}
+/* For the rig's CONFIGURE (docs/rig-protocol.md): the mode code, the vector's layout id
+ * (first 4 bytes of SHA-256 of its names joined by ","), and which outputs telemetry carries. */
+#define B2H_INTERACTIVE_MODE {MODES[interactive.mode]}
+#define B2H_PARAMETER_LAYOUT {layout_id(interactive.parameters):#010x}u
+#define B2H_DEPTH_FIELD {SIGNALS[interactive.mode][0]}
+#define B2H_SIGNAL_FIELD {SIGNALS[interactive.mode][1]}
 
 typedef struct {{
     double x[B2H_STATE_SIZE];

@@ -60,7 +60,7 @@ class State(ctypes.Structure):
                 ("session", ctypes.c_uint32), ("sample", ctypes.c_uint64), ("window_highest", ctypes.c_uint64),
                 ("last_reference_Nmm", ctypes.c_double), ("last_useful_s", ctypes.c_double),
                 ("gap_samples", ctypes.c_uint64), ("references_held", ctypes.c_uint32), ("ending", ctypes.c_int),
-                ("counters", Counters)]
+                ("counters", Counters), ("interactive", ctypes.c_int)]
 
 
 def load(path: Path) -> ctypes.PyDLL:
@@ -115,6 +115,7 @@ class SessionView:
     gap_samples = property(lambda self: self._field("gap_samples"))
     held_references = property(lambda self: self._field("references_held"))
     ending = property(lambda self: None if self._field("ending") < 0 else self._field("ending"))
+    interactive = property(lambda self: bool(self._field("interactive")))
 
 
 class CRigCore:

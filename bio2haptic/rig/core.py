@@ -83,15 +83,19 @@ class Session:
     sequence: int = 0
     telemetry: list[list] = field(default_factory=list)  # records; the last waits for its measurement
     telemetry_first: int = 0
+    interactive: bool = False  # CONFIGURE accepted: the rig's interactive step makes the reference
+    angle_start_rad: float | None = None  # the encoder at the first running tick: θ = 0 there
+    angle_previous_rad: float = 0.0
 
 
 class RigCore:
     def __init__(self, key: bytes, controller: ControllerStep, *, period_s: float = 1e-3,
                  watchdog_s: float = WATCHDOG_S, torque_range_Nmm=(20.0, 300.0), slew_Nmm_s: float = 6000.0,
                  open_channel: Callable[[object], int] | None = None, close_channel: Callable[[], None] | None = None,
-                 secret: bytes | None = None):
+                 secret: bytes | None = None, interactive=None):
         self.key = key
         self.controller = controller
+        self.interactive = interactive  # a RigInteractive, or None: CONFIGURE is refused
         self.period_s, self.period_us = period_s, round(period_s * 1e6)
         self.watchdog_s = watchdog_s
         self.low, self.high = torque_range_Nmm
@@ -120,7 +124,7 @@ class RigCore:
     def receive(self, datagram: bytes, sender, now_s: float) -> None:
         """Take one datagram; anything invalid is counted and has no other effect."""
         packet = p.peek(datagram)
-        if packet is None or packet.type in (p.CHALLENGE, p.STATUS, p.TELEMETRY):
+        if packet is None or packet.type in p.RIG_TYPES:
             self.counters.dropped_malformed += 1
         elif packet.type in (p.HELLO, p.ARM):
             self._pre_session(packet, datagram, sender, now_s)
@@ -185,7 +189,11 @@ class RigCore:
         if not session.window.accept(packet.sequence):
             self.counters.dropped_replay += 1
             return
-        if packet.type == p.STOP:
+        if session.interactive:  # no references in interactive mode: any datagram of the host feeds the watchdog
+            session.last_useful_s = now_s
+        if packet.type == p.CONFIGURE:
+            self._configure(*content, now_s)
+        elif packet.type == p.STOP:
             session.ending = p.REASON_STOPPED
         elif packet.type == p.STATUS_REQUEST:
             self._status()
@@ -203,6 +211,8 @@ class RigCore:
         """The payload's fields if valid for its type, else None."""
         if packet.type in (p.STOP, p.STATUS_REQUEST):
             return () if not packet.payload else None
+        if packet.type == p.CONFIGURE:
+            return p.parse_configure(packet.payload)
         if packet.type == p.START:
             fields = p.parse_fixed(packet.payload, p.START_PAYLOAD)
             valid = fields is not None and 1 <= fields[0] <= REFERENCE_WINDOW and fields[1] <= p.MAX_SAMPLE_INDEX
@@ -217,12 +227,28 @@ class RigCore:
         if session.running:
             self._status()
             return
-        if all(session.sample + i in session.references for i in range(lead)):
+        if session.interactive or all(session.sample + i in session.references for i in range(lead)):
             session.running, session.last_useful_s, session.gap_samples = True, now_s, 0
             session.end = session.sample + length if length else None
             self._status()
         else:  # never run on references the rig has not received
             self._status(p.REASON_NO_LEAD)
+
+    def _configure(self, mode: int, layout: int, values: tuple[float, ...], now_s: float) -> None:
+        """Interactive mode with this parameter vector; or the session ends at the next tick with the refusal's
+        reason, the rig at zero duty."""
+        step, session = self.interactive, self.session
+        if step is None or session.running or mode != step.mode or layout != step.layout:
+            session.ending = p.REASON_NO_STEP  # closed at the next tick, as by STOP: zero duty from then on
+            return
+        verdict = step.check(values, (self.low, self.high))
+        if verdict != 0:  # nothing of the vector is taken
+            session.ending = p.REASON_PARAMETER_COUNT if verdict < 0 else p.REASON_PARAMETER_RANGE
+            return
+        step.configure(values)
+        step.reset(0.0)
+        session.interactive, session.last_useful_s = True, now_s
+        self._status()
 
     def _epoch(self, now_s: float) -> int:
         return math.floor(now_s / CHALLENGE_LIFETIME_S)
@@ -248,9 +274,10 @@ class RigCore:
         session = self.session
         block_flags = 0
         for record in records:
-            block_flags |= record[-1]
-        body = b"".join(p.TELEMETRY_RECORD.pack(*record) for record in records)
-        self._send(p.TELEMETRY, p.TELEMETRY_HEAD.pack(session.telemetry_first, len(records), block_flags) + body)
+            block_flags |= record[p.FLAGS_FIELD]
+        packet_type = p.INTERACTIVE_TELEMETRY if session.interactive else p.TELEMETRY
+        body = b"".join(p.RECORDS[packet_type].pack(*record) for record in records)
+        self._send(packet_type, p.TELEMETRY_HEAD.pack(session.telemetry_first, len(records), block_flags) + body)
         session.telemetry_first += len(records)
 
     def _end(self, reason: int, now_s: float) -> None:
@@ -267,11 +294,12 @@ class RigCore:
             self.close_channel()
 
     # -- one control period --------------------------------------------------------------------
-    def tick(self, now_s: float, measured_Nmm: float, coil_C: float = math.nan) -> float:
+    def tick(self, now_s: float, measured_Nmm: float, coil_C: float = math.nan, angle_rad: float = 0.0) -> float:
         """One period: the duty to apply now, from the reference of the current sample.
 
         ``measured_Nmm`` is the sensor's reading at the start of the period; it completes the
         telemetry record of the previous sample (the torque that sample's duty produced).
+        ``angle_rad`` is the encoder's angle, read at the same time (interactive mode).
         """
         self.counters.ticks += 1
         self.challenges_left = CHALLENGES_PER_TICK
@@ -287,12 +315,14 @@ class RigCore:
         if session is None or not session.running:
             self.duty = 0.0
             return self.duty
+        if session.interactive:
+            return self._interactive_tick(session, now_s, measured_Nmm, angle_rad)
         flags = 0
         requested = session.references.pop(session.sample, None)
         session.gap_samples = 0 if requested is not None else session.gap_samples + 1
         if now_s - session.last_useful_s > self.watchdog_s or session.gap_samples * self.period_s > self.watchdog_s:
             if session.telemetry:
-                session.telemetry[-1][-1] |= p.FLAG_WATCHDOG
+                session.telemetry[-1][p.FLAGS_FIELD] |= p.FLAG_WATCHDOG
             self._end(p.REASON_WATCHDOG, now_s)  # latched: the host must open a new session
             self.duty = 0.0
             return self.duty
@@ -314,5 +344,42 @@ class RigCore:
         session.sample += 1
         if session.sample == session.end:
             session.ending = p.REASON_END  # the next tick completes the last record and ends the session
+        self.duty = duty
+        return duty
+
+    def _interactive_tick(self, session: Session, now_s: float, measured_Nmm: float, angle_rad: float) -> float:
+        """One period of interactive mode: the rig's own step turns the knob's motion into the duty.
+
+        θ counts from the encoder's angle at the first running period; ω is the backward
+        difference of the encoder over one period (0 in the first).
+        """
+        if now_s - session.last_useful_s > self.watchdog_s:  # the host went quiet: zero duty, session closed
+            if session.telemetry:
+                session.telemetry[-1][p.FLAGS_FIELD] |= p.FLAG_WATCHDOG
+            self._end(p.REASON_WATCHDOG, now_s)
+            self.duty = 0.0
+            return self.duty
+        if len(session.telemetry) >= TELEMETRY_EVERY:
+            self._flush_telemetry(session.telemetry)
+            session.telemetry = []
+        if session.angle_start_rad is None:
+            session.angle_start_rad = session.angle_previous_rad = angle_rad
+        theta = angle_rad - session.angle_start_rad
+        omega = (angle_rad - session.angle_previous_rad) / self.period_s
+        session.angle_previous_rad = angle_rad
+        step = self.interactive
+        outputs = step(theta, omega, measured_Nmm)
+        if outputs is None:  # an input that is not finite: the safe duty, the step's state kept
+            duty, flags, reference, depth, signal, phase = 0.0, p.FLAG_INVALID_INPUT, math.nan, math.nan, math.nan, 0xFFFF
+        else:
+            duty, flags = float(outputs[step.index["alpha"]]), 0
+            reference, depth, signal = (float(outputs[step.index[name]]) for name in ("T_ref_Nmm", step.depth,
+                                                                                       step.signal))
+            phase = int(round(outputs[step.index["phase"]]))
+        session.telemetry.append([math.nan, _float32(duty), _float32(reference), math.nan, flags, _float32(theta),
+                                  _float32(omega), _float32(depth), _float32(signal), phase])
+        session.sample += 1
+        if session.sample == session.end:
+            session.ending = p.REASON_END
         self.duty = duty
         return duty

@@ -30,11 +30,13 @@ MAX_SEQUENCE = 2**63 - 1
 MAX_SAMPLE_INDEX = 2**48  # ~8900 years at 1 kHz: far below uint64 overflow of index + count
 
 # host -> rig
-HELLO, ARM, START, STOP, REFERENCE, STATUS_REQUEST = 1, 2, 3, 4, 5, 6
+HELLO, ARM, START, STOP, REFERENCE, STATUS_REQUEST, CONFIGURE = 1, 2, 3, 4, 5, 6, 7
 # rig -> host
-CHALLENGE, STATUS, TELEMETRY = 16, 17, 18
+CHALLENGE, STATUS, TELEMETRY, INTERACTIVE_TELEMETRY = 16, 17, 18, 19
 TYPES = {HELLO: "hello", ARM: "arm", START: "start", STOP: "stop", REFERENCE: "reference",
-         STATUS_REQUEST: "status_request", CHALLENGE: "challenge", STATUS: "status", TELEMETRY: "telemetry"}
+         STATUS_REQUEST: "status_request", CONFIGURE: "configure", CHALLENGE: "challenge", STATUS: "status",
+         TELEMETRY: "telemetry", INTERACTIVE_TELEMETRY: "interactive_telemetry"}
+RIG_TYPES = frozenset({CHALLENGE, STATUS, TELEMETRY, INTERACTIVE_TELEMETRY})  # never accepted by the rig
 PRE_SESSION = frozenset({HELLO, ARM, CHALLENGE})  # keyed with the pre-shared key
 
 HELLO_PAYLOAD = struct.Struct("<QI")  # host nonce, sample period [us]
@@ -45,12 +47,29 @@ REFERENCE_HEAD = struct.Struct("<QIH")  # first sample index, sample period [us]
 STATUS_PAYLOAD = struct.Struct("<BBHIIIIQH")  # armed, running, reason, dropped auth/replay/malformed/other, sample, port
 TELEMETRY_HEAD = struct.Struct("<QHH")  # first sample index, count, block flags; then count records
 TELEMETRY_RECORD = struct.Struct("<ffffH")  # T_meas, alpha, T_ref in use, coil temperature, flags
+# interactive mode: the same five, then knob angle [rad], its speed [rad/s], depth [m] or infused volume [m^3],
+# tissue force [N] or tip pressure [Pa], phase code
+INTERACTIVE_RECORD = struct.Struct("<ffffHffffH")
+RECORDS = {TELEMETRY: TELEMETRY_RECORD, INTERACTIVE_TELEMETRY: INTERACTIVE_RECORD}
+RECORD_FIELDS = ("T_meas_Nmm", "alpha", "T_ref_Nmm", "coil_C", "flags")  # names of a record's fields, in order
+INTERACTIVE_FIELDS = (*RECORD_FIELDS, "theta_rad", "omega_rad_s", "depth_m_or_volume_m3", "force_N_or_pressure_Pa",
+                      "phase")
+FLAGS_FIELD = 4  # of a record
 MAX_REFERENCE_SAMPLES = (MAX_DATAGRAM - HEADER.size - REFERENCE_HEAD.size - TAG_BYTES) // 4  # 333
+CONFIGURE_HEAD = struct.Struct("<BBHI")  # interactive mode, 0, parameter count, parameter layout; then float64s
+MAX_CONFIGURE_VALUES = (MAX_DATAGRAM - HEADER.size - CONFIGURE_HEAD.size - TAG_BYTES) // 8  # 167
+MODE_NEEDLE, MODE_SYRINGE = 1, 2
+MODES = {"needle": MODE_NEEDLE, "syringe": MODE_SYRINGE}
 
 # STATUS reasons
 REASON_OK, REASON_WATCHDOG, REASON_STOPPED, REASON_NO_LEAD, REASON_SETUP_TIMEOUT, REASON_END = 0, 1, 2, 3, 4, 5
+REASON_NO_STEP, REASON_PARAMETER_COUNT, REASON_PARAMETER_RANGE = 6, 7, 8  # CONFIGURE refused
 REASONS = {REASON_OK: "ok", REASON_WATCHDOG: "watchdog", REASON_STOPPED: "stopped",
-           REASON_NO_LEAD: "start refused: lead not received", REASON_SETUP_TIMEOUT: "not started in time", REASON_END: "end of the reference"}
+           REASON_NO_LEAD: "start refused: lead not received", REASON_SETUP_TIMEOUT: "not started in time",
+           REASON_END: "end of the reference",
+           REASON_NO_STEP: "configure refused: the rig has no interactive step of this mode and layout, or it runs",
+           REASON_PARAMETER_COUNT: "configure refused: wrong number of parameters",
+           REASON_PARAMETER_RANGE: "configure refused: a parameter outside its range"}
 
 # per-sample flags in telemetry
 FLAG_WATCHDOG = 1 << 0  # no valid reference for the watchdog time: safe state
@@ -212,15 +231,38 @@ def parse_fixed(payload: bytes, layout: struct.Struct) -> tuple | None:
     return layout.unpack(payload) if len(payload) == layout.size else None
 
 
-def parse_telemetry(payload: bytes):
+def parse_telemetry(payload: bytes, packet_type: int = TELEMETRY):
+    """(first sample, block flags, records) of a TELEMETRY or INTERACTIVE_TELEMETRY payload, else None."""
+    record = RECORDS[packet_type]
     if len(payload) < TELEMETRY_HEAD.size:
         return None
     first, count, block_flags = TELEMETRY_HEAD.unpack_from(payload)
-    if len(payload) != TELEMETRY_HEAD.size + count * TELEMETRY_RECORD.size:
+    if len(payload) != TELEMETRY_HEAD.size + count * record.size:
         return None
-    records = [TELEMETRY_RECORD.unpack_from(payload, TELEMETRY_HEAD.size + i * TELEMETRY_RECORD.size)
-               for i in range(count)]
+    records = [record.unpack_from(payload, TELEMETRY_HEAD.size + i * record.size) for i in range(count)]
     return first, block_flags, records
+
+
+def layout_id(names) -> int:
+    """The parameter vector's layout: the first 4 bytes (little-endian) of SHA-256 of its names joined by ","."""
+    return int.from_bytes(hashlib.sha256(",".join(names).encode()).digest()[:4], "little")
+
+
+def configure_payload(mode: int, layout: int, values) -> bytes:
+    values = [float(value) for value in values]
+    if not 0 < len(values) <= MAX_CONFIGURE_VALUES:
+        raise ParameterError(f"a CONFIGURE carries 1 to {MAX_CONFIGURE_VALUES} parameters, got {len(values)}")
+    return CONFIGURE_HEAD.pack(mode, 0, len(values), layout) + struct.pack(f"<{len(values)}d", *values)
+
+
+def parse_configure(payload: bytes) -> tuple[int, int, tuple[float, ...]] | None:
+    """(mode, layout, values) if the payload is framed right (values are checked by the rig), else None."""
+    if len(payload) < CONFIGURE_HEAD.size:
+        return None
+    mode, reserved, count, layout = CONFIGURE_HEAD.unpack_from(payload)
+    if reserved != 0 or count == 0 or len(payload) != CONFIGURE_HEAD.size + 8 * count:
+        return None
+    return mode, layout, struct.unpack_from(f"<{count}d", payload, CONFIGURE_HEAD.size)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,8 @@ from ..actuator.plant import ActuatorModel
 from ..loop import Controller
 from . import protocol as p
 from .core import RigCore, RigCounters
+from .interactive import RigInteractive
+from .interactive import buffered as _buffered
 from .realtime import real_time_priority
 
 ENGINES = ("python", "c")
@@ -40,26 +42,6 @@ PUBLIC_BUDGET_S = 2e-4  # time per tick spent on the public port at most
 RECEIVE_BUFFER_BYTES = 4 << 20
 
 __all__ = ["CompiledController", "SimulatedRig", "UdpRig", "RigCounters", "timing_summary"]
-
-
-def _buffered(function: ca.Function):
-    """Zero-copy callable ``(inputs...) -> outputs`` over a CasADi function."""
-    buffer, run = function.buffer()
-    arguments = [np.zeros(function.size1_in(i)) for i in range(function.n_in())]
-    results = [np.zeros(function.size1_out(i)) for i in range(function.n_out())]
-    for index, array in enumerate(arguments):
-        buffer.set_arg(index, memoryview(array))
-    for index, array in enumerate(results):
-        buffer.set_res(index, memoryview(array))
-
-    def call(*values):
-        for array, value in zip(arguments, values):
-            array[:] = value
-        run()
-        return results
-
-    call.keep = (function, buffer)  # the buffers must outlive the calls
-    return call
 
 
 class CompiledController:
@@ -91,13 +73,17 @@ def check_engine(engine: str) -> str:
     return engine
 
 
-def make_core(engine: str, key: bytes, controller: Controller, **core_options):
-    """The rig's state machine: ``RigCore`` in Python, or the C library with ``controller`` built in."""
+def make_core(engine: str, key: bytes, controller: Controller, interactive=None, **core_options):
+    """The rig's state machine: ``RigCore`` in Python, or the C library with ``controller`` built in.
+
+    ``interactive``: a case's interactive step (``play.interactive_for``) the rig accepts CONFIGURE for.
+    """
     if check_engine(engine) == "python":
-        return RigCore(key, CompiledController(controller), **core_options)
+        step = None if interactive is None else RigInteractive(interactive)
+        return RigCore(key, CompiledController(controller), interactive=step, **core_options)
     from . import c_build, c_engine
 
-    return c_engine.CRigCore(key, c_build.library(controller), **core_options)
+    return c_engine.CRigCore(key, c_build.library(controller, interactive), **core_options)
 
 
 class SimulatedRig:
@@ -108,9 +94,13 @@ class SimulatedRig:
     """
 
     def __init__(self, key: bytes, controller: Controller, plant: ActuatorModel, *, seed: int = 0,
-                 log_duty: bool = False, engine: str = "python", **core_options):
+                 log_duty: bool = False, engine: str = "python", interactive=None, operator=None,
+                 **core_options):
         self.plant = plant
-        self.core = make_core(engine, key, controller, period_s=plant.dt_s, **core_options)
+        self.core = make_core(engine, key, controller, interactive, period_s=plant.dt_s, **core_options)
+        # interactive mode: the knob turned by the virtual operator while the rig runs (knob_world)
+        self.interactive, self.operator = interactive, operator
+        self.world = None
         self._plant_step = _buffered(plant.step_function)
         self.plant_state = np.array(plant.initial_state(), dtype=float)
         self.measured_Nmm, self.coil_C = 0.0, float("nan")
@@ -128,14 +118,31 @@ class SimulatedRig:
         """Take the datagrams that arrived, run one period, return the duty applied."""
         for datagram, sender in datagrams:
             self.core.receive(datagram, sender, now_s)
-        duty = self.core.tick(now_s, self.measured_Nmm, self.coil_C)
+        angle = self.world.theta_rad if self.world is not None else 0.0
+        duty = self.core.tick(now_s, self.measured_Nmm, self.coil_C, angle)
         session = self.core.session
         if session is not None and session is not self._noise_session:
             self._noise_session, self.session_noise = session, np.random.default_rng(self.seed)
-        noise = self.session_noise if self.core.running else self.idle_noise
-        new_state, outputs = self._plant_step(self.plant_state, [duty, 1.0, float(noise.standard_normal())])
+            self.world = self._new_world()
+        noise = float((self.session_noise if self.core.running else self.idle_noise).standard_normal())
+        if self.world is not None and self.core.running:  # the operator turns the knob against the brake
+            self.plant_state, motion = self.world.step(self.plant_state, duty, noise)
+            self.measured_Nmm = self.world.measured_Nmm
+            return self._logged(now_s, duty)
+        new_state, outputs = self._plant_step(self.plant_state, [duty, 1.0, noise])
         self.plant_state = new_state.copy()
         self.measured_Nmm, self.coil_C = float(outputs[0]), float(outputs[4])
+        return self._logged(now_s, duty)
+
+    def _new_world(self):
+        """A knob at rest for the session's operator (interactive mode), else None."""
+        if self.interactive is None or self.operator is None:
+            return None
+        from .knob_world import KnobWorld
+
+        return KnobWorld(self.interactive, self.plant, self.operator)
+
+    def _logged(self, now_s: float, duty: float) -> float:
         if self.duty_log is not None:
             self.duty_log.append((now_s, duty))
         return duty

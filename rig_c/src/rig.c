@@ -6,6 +6,7 @@
 #include <string.h>
 
 #include "b2h_rig.h"
+#include "interactive_mode.h"
 #include "mac.h"
 #include "wire.h"
 
@@ -71,7 +72,8 @@ static void send_status(b2h_rig *rig, int armed, int running, int reason) {
 
 static void flush_telemetry(b2h_rig *rig) {
     b2h_session *s = &rig->session;
-    uint8_t payload[B2H_TELEMETRY_HEAD + B2H_TELEMETRY_EVERY * B2H_RECORD_BYTES], *p = payload + B2H_TELEMETRY_HEAD;
+    uint8_t payload[B2H_TELEMETRY_HEAD + B2H_TELEMETRY_EVERY * B2H_INTERACTIVE_RECORD_BYTES];
+    uint8_t *p = payload + B2H_TELEMETRY_HEAD;
     uint16_t block_flags = 0;
     size_t i;
     for (i = 0; i < s->telemetry_count; ++i) {
@@ -81,10 +83,17 @@ static void flush_telemetry(b2h_rig *rig) {
         p = b2h_put_f32(p, r->reference_Nmm);
         p = b2h_put_f32(p, r->coil_C);
         p = b2h_put_u16(p, r->flags);
+        if (s->interactive) { /* "Interactive mode": the knob's motion and the tissue's answer */
+            p = b2h_put_f32(p, r->theta_rad);
+            p = b2h_put_f32(p, r->omega_rad_s);
+            p = b2h_put_f32(p, r->depth);
+            p = b2h_put_f32(p, r->signal);
+            p = b2h_put_u16(p, r->phase);
+        }
         block_flags |= r->flags;
     }
     b2h_put_u16(b2h_put_u16(b2h_put_u64(payload, s->telemetry_first), (uint16_t)s->telemetry_count), block_flags);
-    session_send(rig, B2H_TELEMETRY, payload, (size_t)(p - payload));
+    session_send(rig, s->interactive ? B2H_INTERACTIVE_TELEMETRY : B2H_TELEMETRY, payload, (size_t)(p - payload));
     s->telemetry_first += s->telemetry_count;
     s->telemetry_count = 0;
 }
@@ -182,6 +191,8 @@ static void open_session(b2h_rig *rig, const b2h_packet *packet, const b2h_addre
     s->sequence = 0;
     s->telemetry_count = 0;
     s->telemetry_first = first;
+    s->interactive = 0;
+    s->angle_started = 0;
     s->port = rig->config.open_channel != NULL ? rig->config.open_channel(rig->config.channel_context, sender) : 0;
     rig->reason = B2H_REASON_OK;
     rig->config.controller.reset(rig->config.controller.state);
@@ -224,6 +235,11 @@ static int valid_payload(const b2h_rig *rig, const b2h_packet *packet) {
     const uint8_t *p = packet->payload;
     size_t i, count;
     if (packet->type == B2H_STOP || packet->type == B2H_STATUS_REQUEST) return packet->payload_len == 0;
+    if (packet->type == B2H_CONFIGURE) { /* framing only: the values are the step's to judge */
+        if (packet->payload_len < B2H_CONFIGURE_HEAD || p[1] != 0) return 0;
+        count = b2h_get_u16(p + 2);
+        return count != 0 && packet->payload_len == B2H_CONFIGURE_HEAD + 8 * count;
+    }
     if (packet->type == B2H_START) {
         uint32_t lead;
         if (packet->payload_len != B2H_START_BYTES) return 0;
@@ -266,7 +282,7 @@ static void on_start(b2h_rig *rig, uint32_t lead, uint64_t length, double now_s)
         send_status(rig, 1, 1, rig->reason);
         return;
     }
-    for (i = 0; i < lead; ++i) {
+    for (i = 0; i < lead && !s->interactive; ++i) {
         if (!holds(s, s->sample + i)) { /* never run on references the rig has not received */
             send_status(rig, 1, 0, B2H_REASON_NO_LEAD);
             return;
@@ -296,6 +312,19 @@ static void on_reference(b2h_rig *rig, const uint8_t *p, double now_s) {
     if (useful) s->last_useful_s = now_s; /* only a block for the current or coming samples feeds the watchdog */
 }
 
+/* "Interactive mode": the step takes the vector, or the session ends at the next tick with the reason. */
+static void on_configure(b2h_rig *rig, const uint8_t *payload, double now_s) {
+    b2h_session *s = &rig->session;
+    int reason = b2h_mode_configure(rig, payload);
+    if (reason != 0) {
+        s->ending = reason;
+        return;
+    }
+    s->interactive = 1;
+    s->last_useful_s = now_s;
+    send_status(rig, 1, 0, rig->reason);
+}
+
 static void in_session(b2h_rig *rig, const b2h_packet *packet, const uint8_t *data, size_t len,
                        const b2h_address *sender, double now_s) {
     b2h_session *s = &rig->session;
@@ -316,7 +345,9 @@ static void in_session(b2h_rig *rig, const b2h_packet *packet, const uint8_t *da
         rig->counters.dropped_replay++;
         return;
     }
+    if (s->interactive) s->last_useful_s = now_s; /* no references: any datagram of the host feeds the watchdog */
     switch (packet->type) {
+    case B2H_CONFIGURE: on_configure(rig, packet->payload, now_s); break;
     case B2H_STOP: s->ending = B2H_REASON_STOPPED; break;
     case B2H_STATUS_REQUEST: send_status(rig, 1, s->running, rig->reason); break;
     case B2H_START: on_start(rig, b2h_get_u32(packet->payload), b2h_get_u64(packet->payload + 4), now_s); break;
@@ -355,6 +386,49 @@ static float to_float32(double value) {
     return (float)value;
 }
 
+/* "Interactive mode": theta from the encoder at the first running period, omega its backward
+ * difference over one period (0 in the first); the step's HHC gives the duty. */
+static double interactive_tick(b2h_rig *rig, double now_s, double angle_rad, double measured_Nmm) {
+    b2h_session *s = &rig->session;
+    b2h_interactive_sample sample;
+    b2h_record *record;
+    double theta, omega;
+    if (now_s - s->last_useful_s > rig->config.watchdog_s) { /* the host went quiet: zero duty, session closed */
+        if (s->telemetry_count) s->telemetry[s->telemetry_count - 1].flags |= B2H_FLAG_WATCHDOG;
+        end_session(rig, B2H_REASON_WATCHDOG);
+        return 0.0;
+    }
+    if (s->telemetry_count >= B2H_TELEMETRY_EVERY) flush_telemetry(rig);
+    if (!s->angle_started) {
+        s->angle_started = 1;
+        s->angle_start_rad = s->angle_previous_rad = angle_rad;
+    }
+    theta = angle_rad - s->angle_start_rad;
+    omega = (angle_rad - s->angle_previous_rad) / rig->config.period_s;
+    s->angle_previous_rad = angle_rad;
+    record = &s->telemetry[s->telemetry_count++];
+    record->measured_Nmm = NAN; /* completed by the next tick */
+    record->coil_C = NAN;
+    if (b2h_mode_step(rig, theta, omega, measured_Nmm, &sample) != 0) { /* not finite: the safe duty, state kept */
+        sample.duty = 0.0;
+        sample.reference_Nmm = sample.depth = sample.signal = NAN;
+        record->flags = B2H_FLAG_INVALID_INPUT;
+        record->phase = 0xFFFF;
+    } else {
+        record->flags = 0;
+        record->phase = (uint16_t)nearbyint(sample.phase);
+    }
+    record->duty = to_float32(sample.duty);
+    record->reference_Nmm = to_float32(sample.reference_Nmm);
+    record->theta_rad = to_float32(theta);
+    record->omega_rad_s = to_float32(omega);
+    record->depth = to_float32(sample.depth);
+    record->signal = to_float32(sample.signal);
+    s->sample++;
+    if (s->has_end && s->sample == s->end) s->ending = B2H_REASON_END;
+    return sample.duty;
+}
+
 double b2h_rig_tick(b2h_rig *rig, double now_s, double encoder_angle_rad, double measured_Nmm, double coil_C) {
     b2h_session *s = &rig->session;
     const b2h_rig_config *c = &rig->config;
@@ -371,6 +445,7 @@ double b2h_rig_tick(b2h_rig *rig, double now_s, double encoder_angle_rad, double
     if (s->open && s->ending >= 0) end_session(rig, s->ending);
     else if (s->open && !s->running && now_s - s->opened_s > SETUP_TIMEOUT_S) end_session(rig, B2H_REASON_SETUP_TIMEOUT);
     if (!s->open || !s->running) return 0.0;
+    if (s->interactive) return interactive_tick(rig, now_s, encoder_angle_rad, measured_Nmm);
 
     found = holds(s, s->sample);
     requested = found ? (double)s->reference_Nmm[s->sample % B2H_REFERENCE_WINDOW] : 0.0;
@@ -515,6 +590,7 @@ void b2h_rig_get_state(const b2h_rig *rig, b2h_rig_state *state) {
     state->last_useful_s = s->last_useful_s;
     state->gap_samples = s->gap_samples;
     state->ending = s->open ? s->ending : -1;
+    state->interactive = s->open && s->interactive;
     for (i = 0; i < B2H_REFERENCE_WINDOW; ++i) state->references_held += s->stored[i] != 0;
     state->counters = rig->counters;
 }

@@ -19,6 +19,13 @@ float b2h_get_f32(const uint8_t *p) {
     return value;
 }
 
+double b2h_get_f64(const uint8_t *p) {
+    uint64_t bits = b2h_get_u64(p);
+    double value;
+    memcpy(&value, &bits, sizeof value); /* IEEE 754 binary64 */
+    return value;
+}
+
 uint8_t *b2h_put_u16(uint8_t *p, uint16_t v) {
     p[0] = (uint8_t)v;
     p[1] = (uint8_t)(v >> 8);
@@ -42,7 +49,7 @@ uint8_t *b2h_put_f32(uint8_t *p, float v) {
 }
 
 static int known_type(uint8_t type) {
-    return (type >= B2H_HELLO && type <= B2H_STATUS_REQUEST) || (type >= B2H_CHALLENGE && type <= B2H_TELEMETRY);
+    return (type >= B2H_HELLO && type <= B2H_CONFIGURE) || (type >= B2H_CHALLENGE && type <= B2H_INTERACTIVE_TELEMETRY);
 }
 
 int b2h_peek(const uint8_t *data, size_t len, b2h_packet *packet) {

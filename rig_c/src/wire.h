@@ -15,7 +15,7 @@
 
 /* "Packet types" */
 enum { B2H_HELLO = 1, B2H_ARM = 2, B2H_START = 3, B2H_STOP = 4, B2H_REFERENCE = 5, B2H_STATUS_REQUEST = 6,
-       B2H_CHALLENGE = 16, B2H_STATUS = 17, B2H_TELEMETRY = 18 };
+       B2H_CONFIGURE = 7, B2H_CHALLENGE = 16, B2H_STATUS = 17, B2H_TELEMETRY = 18, B2H_INTERACTIVE_TELEMETRY = 19 };
 
 /* Payload sizes ("Packet types"). */
 #define B2H_HELLO_BYTES 12     /* nonce 8, period 4 */
@@ -26,6 +26,8 @@ enum { B2H_HELLO = 1, B2H_ARM = 2, B2H_START = 3, B2H_STOP = 4, B2H_REFERENCE = 
 #define B2H_STATUS_BYTES 30    /* armed 1, running 1, reason 2, four dropped counters 4 each, sample 8, port 2 */
 #define B2H_TELEMETRY_HEAD 12  /* first sample 8, count 2, OR of the flags 2 */
 #define B2H_RECORD_BYTES 18    /* "Telemetry record": four float32, uint16 flags */
+#define B2H_INTERACTIVE_RECORD_BYTES 36 /* "Interactive mode": the 18, four float32 more, uint16 phase */
+#define B2H_CONFIGURE_HEAD 8   /* mode 1, 0 1, count 2, layout 4; then count float64 */
 
 /* Telemetry flags ("Telemetry record"). */
 enum { B2H_FLAG_WATCHDOG = 1 << 0, B2H_FLAG_LIMITED = 1 << 1, B2H_FLAG_CLIPPED = 1 << 2,
@@ -43,6 +45,7 @@ uint16_t b2h_get_u16(const uint8_t *p);
 uint32_t b2h_get_u32(const uint8_t *p);
 uint64_t b2h_get_u64(const uint8_t *p);
 float b2h_get_f32(const uint8_t *p);
+double b2h_get_f64(const uint8_t *p);
 uint8_t *b2h_put_u16(uint8_t *p, uint16_t v);
 uint8_t *b2h_put_u32(uint8_t *p, uint32_t v);
 uint8_t *b2h_put_u64(uint8_t *p, uint64_t v);
