@@ -31,6 +31,11 @@ def add_parsers(commands) -> None:
     rig.add_argument("--engine", choices=["python", "c"], default="python",
                      help="the rig's protocol logic: python (default) or c, the C library of rig_c/ for the "
                      "real-time target (built on first use; needs a C compiler and libssl-dev)")
+    rig.add_argument("--interactive", metavar="CASE", default=None,
+                     help="run this interactive case's tissue step in the rig's loop (CONFIGURE selects it) and "
+                     "let a virtual operator turn the simulated knob while a session runs")
+    rig.add_argument("--operator", metavar="hand.toml", default=None,
+                     help="the virtual operator with --interactive (default: the mode's, e.g. hand_default)")
 
     streamer = commands.add_parser(
         "stream",
@@ -48,6 +53,13 @@ def add_parsers(commands) -> None:
     streamer.add_argument("--playback-s", type=float, default=None, help="play the procedure in this many seconds")
     streamer.add_argument("--force", action="store_true",
                           help="stream even if the case fails its perceptual checks; overwrite the recording")
+    streamer.add_argument("--interactive", action="store_true",
+                          help="interactive mode: send the case's tissue parameters in CONFIGURE, let the rig's own "
+                          "step answer the knob, record and report the session as play does")
+    streamer.add_argument("--seconds", type=float, default=10.0,
+                          help="with --interactive: the session's length [s] (default 10)")
+    streamer.add_argument("--out", type=Path, default=None,
+                          help="with --interactive: folder for report.json and figure.png (default stream_CASE)")
 
 
 
@@ -62,10 +74,12 @@ def _rig_sim(args: argparse.Namespace) -> None:
     key = load_key(args)
     check_actuator(args.actuator)
     knob = load_knob(args.actuator)
+    interactive, operator = _rig_interactive(args)
     rig = UdpRig(key, knob.controller(args.controller), knob.plant, host=host, port=port, seed=args.seed,
-                 engine=args.engine)
+                 engine=args.engine, interactive=interactive, operator=operator)
+    mode = "" if interactive is None else f", interactive {interactive.mode} step of {args.interactive}"
     print(f"rig-sim listening on udp://{rig.address[0]}:{rig.address[1]} ({args.controller} on {args.actuator}, "
-          f"1 kHz, {args.engine} engine); Ctrl-C stops",
+          f"1 kHz, {args.engine} engine{mode}); Ctrl-C stops",
           flush=True)
     try:
         counters = rig.run(args.duration_s, realtime=True)
@@ -81,6 +95,40 @@ def _rig_sim(args: argparse.Namespace) -> None:
           f"period jitter p99 {summary.get('jitter_p99_ms', float('nan')):.3f} ms")
 
 
+def _rig_interactive(args: argparse.Namespace):
+    """(interactive step, virtual operator) of --interactive CASE [--operator], or (None, None)."""
+    if args.interactive is None:
+        if args.operator is not None:
+            raise ValueError("--operator needs --interactive CASE (the operator turns the knob of an interactive case)")
+        return None, None
+    from .interactive import operator, play
+
+    interactive = play.interactive_for(load_case(args.interactive), args.actuator)
+    return interactive, operator.load_operator(args.operator or operator.DEFAULT_OPERATORS[interactive.mode])
+
+
+def _stream_interactive(args: argparse.Namespace, key: bytes) -> int:
+    from .rig.interactive_session import stream_interactive
+
+    case = load_case(args.case)
+    out = args.out or Path(f"stream_{case.name}")
+    result, report = stream_interactive(case, args.rig, key, args.record, out, seconds=args.seconds,
+                                        actuator=args.actuator, force=args.force)
+    print(f"case            {case.name}: {case.title}")
+    print(f"mapping         {report['mapping']['description']}; {report['mapping']['scaling']}")
+    print(f"session         {result.samples_received} of {result.samples_sent} samples recorded; rig: "
+          f"{report['rig']['reason']}")
+    print(f"passivity       {100 * report['passivity']['unrenderable_share']:.1f} % of the tissue torque could not "
+          "be rendered by a brake")
+    for check in report["checks"]:
+        print(f"  {check['status']:<5} {check['name']}: {check['message']}")
+    print(f"replay          duty within {report['replay_agreement']['max_duty_difference']:.2g} of the rig's")
+    print(f"wrote           {', '.join(report['files'])}")
+    if result.stopped_by_user:
+        return 130
+    return 0 if result.samples_received >= result.samples_sent else 1
+
+
 def _stream(args: argparse.Namespace) -> int:
     from . import io, perception, pipeline
     from .knob import load_knob
@@ -91,6 +139,12 @@ def _stream(args: argparse.Namespace) -> int:
     key = load_key(args)
     protocol.parse_url(args.rig)
     check_record_path(args.record)
+    if args.interactive:
+        io.refuse_overwrite([args.record], args.force)
+        check_actuator(args.actuator)
+        return _stream_interactive(args, key)
+    if args.out is not None:
+        raise ValueError("--out applies to --interactive (the report's folder)")
     case = load_case(args.case)
     if args.playback_s is not None:
         case = dataclasses.replace(case, playback_s=args.playback_s)

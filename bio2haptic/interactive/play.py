@@ -127,7 +127,8 @@ def _intervals(t, flag) -> list[list[float]]:
     return [[float(t[begin]), float(t[end - 1])] for begin, end in zip(edges[::2], edges[1::2])]
 
 
-def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict:
+def passivity(interactive, table) -> dict:
+    """How much of the tissue's torque a brake could not render, and where (docs/interactive.md)."""
     t = table["t_s"].to_numpy()
     dt = float(t[1] - t[0])
     reference_part = table["T_ref_Nmm"].to_numpy() - interactive.scaling.torque_low_Nmm
@@ -136,29 +137,49 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
     phases = table["phase"].to_numpy()
     by_phase = {str(name): float(unrenderable[phases == name].sum() * dt) for name in np.unique(phases[flag])}
     total = float(reference_part.sum() * dt)
-    moving = table["feedback_gated"].to_numpy() < 0.5
-    error = np.abs(table["T_Nmm"].to_numpy()) - table["T_cmd_Nmm"].to_numpy()
     intervals = _intervals(t, flag)
     return {
-        "case": {"name": case.name, "title": case.title, "file": str(case.path) if case.path else None,
-                 "sources": list(case.sources)},
-        "mapping": _mapping(interactive),
-        "operator": {"file": str(operator.path), "intent": operator.intent.kind,
-                     "hand": {name: getattr(operator.hand, name) for name in operator.hand.__dataclass_fields__}},
-        "passivity": {
-            "unrenderable_share": (float(unrenderable.sum() * dt) / total) if total > 0 else 0.0,
-            "unrenderable_Nmm_s": float(unrenderable.sum() * dt), "reference_tissue_Nmm_s": total,
-            "unrenderable_samples": int(flag.sum()), "samples": int(flag.size),
-            "by_phase_Nmm_s": by_phase, "intervals_s": intervals[:50], "intervals_total": len(intervals),
-            "definition": "share of the tissue part of the reference (T_ref - T_lo, integrated over time) that a "
-                          "brake cannot render: all of it where the force or pressure would aid the motion, and at "
-                          "rest the "
-                          "part the hand does not push against (docs/interactive.md)",
-        },
+        "unrenderable_share": (float(unrenderable.sum() * dt) / total) if total > 0 else 0.0,
+        "unrenderable_Nmm_s": float(unrenderable.sum() * dt), "reference_tissue_Nmm_s": total,
+        "unrenderable_samples": int(flag.sum()), "samples": int(flag.size),
+        "by_phase_Nmm_s": by_phase, "intervals_s": intervals[:50], "intervals_total": len(intervals),
+        "definition": "share of the tissue part of the reference (T_ref - T_lo, integrated over time) that a "
+                      "brake cannot render: all of it where the force or pressure would aid the motion, and at "
+                      "rest the "
+                      "part the hand does not push against (docs/interactive.md)",
+    }
+
+
+def rendering_summary(case, interactive, table, actuator) -> dict:
+    """The report's parts that depend on the session's table only: passivity, checks, motion, tracking."""
+    t = table["t_s"].to_numpy()
+    dt = float(t[1] - t[0])
+    phases = table["phase"].to_numpy()
+    moving = table["feedback_gated"].to_numpy() < 0.5
+    error = np.abs(table["T_Nmm"].to_numpy()) - table["T_cmd_Nmm"].to_numpy()
+    return {
+        "passivity": passivity(interactive, table),
         "checks": [*_mode_checks(case, interactive, table, actuator), checks.rendering_fidelity(table)],
         "motion": {**_motion(interactive, table),
                    "phases_s": {str(name): float(np.sum(phases == name) * dt) for name in np.unique(phases)}},
         "tracking_while_moving": {"rmse_Nmm": float(np.sqrt(np.mean(error[moving] ** 2))) if moving.any() else None},
+    }
+
+
+def case_summary(case) -> dict:
+    return {"name": case.name, "title": case.title, "file": str(case.path) if case.path else None,
+            "sources": list(case.sources)}
+
+
+def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict:
+    t = table["t_s"].to_numpy()
+    dt = float(t[1] - t[0])
+    return {
+        "case": case_summary(case),
+        "mapping": mapping(interactive),
+        "operator": {"file": str(operator.path), "intent": operator.intent.kind,
+                     "hand": {name: getattr(operator.hand, name) for name in operator.hand.__dataclass_fields__}},
+        **rendering_summary(case, interactive, table, actuator),
         "simulated_s": float(t[-1] + dt), "runtime_s": seconds, "real_time_factor": float((t[-1] + dt) / seconds),
         "actuator": str(actuator),
         "provenance": provenance(inputs={**case_files(case), **knob_files(actuator),
@@ -167,7 +188,7 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
     }
 
 
-def _mapping(interactive) -> dict:
+def mapping(interactive) -> dict:
     driver, lead_mm = interactive.driver, interactive.driver.lead_m_per_turn * 1e3
     if interactive.mode == "syringe":
         return {"mode": "syringe", "lead_mm_per_turn": lead_mm, "syringe_bore_mm": driver.bore_m * 1e3,

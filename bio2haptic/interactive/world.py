@@ -60,6 +60,28 @@ def hand_torque(hand_state, theta, omega, inputs, operator: Operator, m_per_rad:
     return [theta_eq, mode, start, hold], torque, ops.where(pushing, theta, hold), mode
 
 
+def knob_step(plant_state, theta, omega, measured, hand_state, alpha, inputs, driver, plant, operator: Operator,
+              ops):
+    """The world around the rig for one period at duty ``alpha``: the brake (actuator model), the hand and
+    Karnopp's stick-slip of knob and hand. Returns (plant state, θ, ω, sensor reading, hand state, motion
+    outputs of :data:`MOTION` and the operator's mode code)."""
+    slip_speed = SLIP_SPEED_FACTOR * plant.parameters.speed_smoothing_rad_s
+    plant_state, plant_out = plant_step(plant_state, (alpha, ops.fmax(ops.fabs(omega), slip_speed), inputs[3]),
+                                        plant.parameters, plant.drive, plant.mechanisms, ops)
+    capacity, sensor_error = plant_out[1], plant_out[0] - plant_out[1]
+    dt, inertia = plant.dt_s, operator.hand.total_inertia_Nmm_s2
+    hand_state, torque, equilibrium, mode = hand_torque(hand_state, theta, omega, inputs, operator, driver.m_per_rad,
+                                                        driver.z0_m, dt, ops)
+    momentum = inertia * omega + dt * torque  # the knob's angular momentum if the brake let go
+    sticks = ops.fabs(momentum) <= dt * capacity
+    direction = ops.where(momentum >= 0.0, 1.0, -1.0)
+    transmitted = ops.where(sticks, momentum / dt, direction * capacity)
+    omega_new = ops.where(sticks, 0.0, (momentum - dt * transmitted) / inertia)
+    measured_new = transmitted + ops.where(transmitted >= 0.0, 1.0, -1.0) * sensor_error
+    motion = [theta, omega_new, measured, capacity, torque, equilibrium, transmitted, mode]
+    return plant_state, theta + dt * omega_new, omega_new, measured_new, hand_state, motion
+
+
 def world_step(state, inputs, interactive, plant, operator: Operator, delayed: bool, ops):
     """One period: ``state`` = [interactive step, plant, θ, ω, T_meas, hand state]; outputs
     the interactive step's (``interactive.outputs``), :data:`MOTION` and the operator's mode code."""
@@ -71,22 +93,10 @@ def world_step(state, inputs, interactive, plant, operator: Operator, delayed: b
         inputs = [theta, *inputs[1:]]
     step_state, outputs = interactive.step(step_state, [theta, omega, measured], ops)
     alpha = outputs[interactive.outputs.index("alpha")]
-    slip_speed = SLIP_SPEED_FACTOR * plant.parameters.speed_smoothing_rad_s
-    plant_state, plant_out = plant_step(plant_state, (alpha, ops.fmax(ops.fabs(omega), slip_speed), inputs[3]),
-                                        plant.parameters, plant.drive, plant.mechanisms, ops)
-    capacity, sensor_error = plant_out[1], plant_out[0] - plant_out[1]
-    driver, dt, inertia = interactive.driver, plant.dt_s, operator.hand.total_inertia_Nmm_s2
-    hand_state, torque, equilibrium, mode = hand_torque(hand_state, theta, omega, inputs, operator, driver.m_per_rad,
-                                                        driver.z0_m, dt, ops)
-    momentum = inertia * omega + dt * torque  # the knob's angular momentum if the brake let go
-    sticks = ops.fabs(momentum) <= dt * capacity
-    direction = ops.where(momentum >= 0.0, 1.0, -1.0)
-    transmitted = ops.where(sticks, momentum / dt, direction * capacity)
-    omega_new = ops.where(sticks, 0.0, (momentum - dt * transmitted) / inertia)
-    measured_new = transmitted + ops.where(transmitted >= 0.0, 1.0, -1.0) * sensor_error
-    new_state = [*step_state, *plant_state, theta + dt * omega_new, omega_new, measured_new, *hand_state]
-    motion = [theta, omega_new, measured, capacity, torque, equilibrium, transmitted]
-    return new_state, [*outputs, *motion, mode]
+    plant_state, theta_new, omega_new, measured_new, hand_state, motion = knob_step(
+        plant_state, theta, omega, measured, hand_state, alpha, inputs, interactive.driver, plant, operator, ops)
+    new_state = [*step_state, *plant_state, theta_new, omega_new, measured_new, *hand_state]
+    return new_state, [*outputs, *motion]
 
 
 class World:

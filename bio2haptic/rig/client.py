@@ -29,6 +29,10 @@ __all__ = ["Recorder", "StreamResult", "stream"]
 FLUSH_S = 0.1
 COLUMNS = ("t_s", "sample", "T_ref_Nmm", "T_Nmm", "alpha", "coil_C", "flags")
 UNITS = ("s", "", "N·mm", "N·mm", "", "°C", "")  # TDMS unit_string of each channel (LabVIEW shows it)
+# interactive mode: the knob's motion and the tissue's answer first (docs/rig-protocol.md, "The recording")
+INTERACTIVE_COLUMNS = {"needle": ("theta_rad", "omega_rad_s", "z_m", "F_N", "phase"),
+                       "syringe": ("theta_rad", "omega_rad_s", "V_m3", "p_Pa", "phase")}
+INTERACTIVE_UNITS = {"needle": ("rad", "rad/s", "m", "N", ""), "syringe": ("rad", "rad/s", "m³", "Pa", "")}
 
 
 RECORD_SUFFIXES = (".csv", ".tdms")
@@ -48,10 +52,14 @@ class Recorder:
     fsync, TDMS as one appended segment per flush, so a crash keeps what was received.
     """
 
-    def __init__(self, path: Path, period_s: float):
+    def __init__(self, path: Path, period_s: float, mode: str | None = None):
         check_record_path(path)
         self.path = Path(path)
         self.period_s = period_s
+        self.mode = mode  # "needle" or "syringe": interactive records
+        extra = INTERACTIVE_COLUMNS[mode] if mode else ()
+        self.columns = (*COLUMNS[:2], *extra, *COLUMNS[2:])
+        self.units = (*UNITS[:2], *(INTERACTIVE_UNITS[mode] if mode else ()), *UNITS[2:])
         self.tdms = self.path.suffix.lower() == ".tdms"
         self.rows: list[tuple] = []
         self.started = False  # the first TDMS segment (with the properties) is written
@@ -60,13 +68,14 @@ class Recorder:
             self.path.write_bytes(b"")
         else:
             self.file = open(self.path, "w", encoding="utf-8")
-            self.file.write(",".join(COLUMNS) + "\n")
+            self.file.write(",".join(self.columns) + "\n")
         self.last_flush = time.perf_counter()
 
     def write(self, first_sample: int, records) -> None:
-        for offset, (measured, alpha, reference, coil, flags) in enumerate(records):
+        for offset, record in enumerate(records):
+            measured, alpha, reference, coil, flags, *motion = record
             sample = first_sample + offset
-            self.rows.append((sample * self.period_s, sample, reference, measured, alpha, coil, flags))
+            self.rows.append((sample * self.period_s, sample, *motion, reference, measured, alpha, coil, flags))
         if time.perf_counter() - self.last_flush >= FLUSH_S:
             self.flush()
 
@@ -78,14 +87,15 @@ class Recorder:
 
             columns = list(zip(*self.rows))
             channels = [ChannelObject("telemetry", name, np.asarray(values), properties=properties)
-                        for name, values, properties in zip(COLUMNS, columns, self._channel_properties())]
+                        for name, values, properties in zip(self.columns, columns, self._channel_properties())]
             with TdmsWriter(self.path, mode="a") as writer:
                 writer.write_segment([*self._tdms_header(), *channels])
                 self.rows = []
             self.started = True
         elif self.rows:
-            self.file.write("".join(f"{t:.6f},{sample},{reference:.7g},{measured:.7g},{alpha:.7g},{coil:.5g},{flags}\n"
-                                    for t, sample, reference, measured, alpha, coil, flags in self.rows))
+            self.file.write("".join(f"{row[0]:.6f},{row[1]}," + "".join(f"{value:.7g}," for value in row[2:-5])
+                                    + f"{row[-5]:.7g},{row[-4]:.7g},{row[-3]:.7g},{row[-2]:.5g},{row[-1]}\n"
+                                    for row in self.rows))
             self.rows = []
             self.file.flush()
             os.fsync(self.file.fileno())
@@ -106,10 +116,10 @@ class Recorder:
     def _channel_properties(self) -> list[dict]:
         """LabVIEW's waveform properties (start, increment, unit), with the first segment only."""
         if self.started:
-            return [{} for _ in COLUMNS]
+            return [{} for _ in self.columns]
         start = np.datetime64(self.start_utc, "us")
         return [{"wf_start_time": start, "wf_increment": self.period_s, "wf_start_offset": 0.0, "unit_string": unit}
-                for unit in UNITS]
+                for unit in self.units]
 
     def close(self) -> None:
         self.flush()
@@ -130,13 +140,16 @@ def _last_status(session: HostSession, link: socket.socket, started: float, wait
 
 def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float = 0.03, period_s: float = 1e-3,
            progress=True, answer_timeout_s: float = 1.0, on_telemetry=None, on_session=None,
-           stop_event=None) -> StreamResult:
+           stop_event=None, configure: bytes | None = None, mode: str | None = None) -> StreamResult:
     """Open a session with the rig, stream the reference, record the telemetry, stop.
 
     A caller that watches the stream (the console) passes ``on_telemetry(first_sample,
     records)``, called after each block is recorded; ``on_session(session)``, called once
     with the :class:`HostSession` so its status can be read; and ``stop_event`` (a
     ``threading.Event``): setting it ends the stream as Ctrl-C does, STOP sent at once.
+
+    Interactive mode: ``configure`` (a CONFIGURE payload) and ``mode`` ("needle" or
+    "syringe", the recording's columns); ``reference_Nmm`` then only sets the length.
 
     The recording is opened before the rig is touched (a path that cannot be written stops
     here, not with the rig armed) and removed again if the rig never answered. STOP is sent
@@ -147,8 +160,9 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
         address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
     except socket.gaierror as error:
         raise ParameterError(f"cannot resolve rig host {host!r}: {error.strerror}") from None
-    session = HostSession(key, reference_Nmm, period_s=period_s, lead_s=lead_s, answer_timeout_s=answer_timeout_s)
-    recorder = Recorder(record, period_s)
+    session = HostSession(key, reference_Nmm, period_s=period_s, lead_s=lead_s, answer_timeout_s=answer_timeout_s,
+                          configure=configure)
+    recorder = Recorder(record, period_s, mode)
     if on_telemetry is None:
         session.on_telemetry = recorder.write
     else:

@@ -6,6 +6,10 @@ STATUS armed → the first ``lead`` samples of reference → START → STATUS ru
 of the reference a lead ahead of the rig's clock, telemetry coming back → STOP.
 ``client.stream`` drives it over UDP and the wall clock; the tests drive it on a virtual
 clock against the simulated rig.
+
+Interactive mode (``configure``: a CONFIGURE payload): after ARM the host sends CONFIGURE,
+then START with a lead of 1 (the rig's own step makes the reference), then STATUS_REQUEST
+every 10 ms as the watchdog's heartbeat; ``reference_Nmm`` only sets the session's length.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ class HostSession:
     lead_s: float = 0.03
     answer_timeout_s: float = 1.0
     on_telemetry: Callable[[int, list], None] = lambda first, records: None
+    configure: bytes | None = None  # interactive mode: the CONFIGURE payload (protocol.configure_payload)
     session: int = field(default_factory=lambda: secrets.randbits(32))
     host_nonce: int = field(default_factory=lambda: secrets.randbits(64))
 
@@ -55,6 +60,9 @@ class HostSession:
         self.reference_Nmm = reference
         self.total = reference.size
         self.lead = min(self.total, max(1, math.ceil(self.lead_s / self.period_s - 1e-9)))
+        if self.configure is not None:
+            self.lead = 1  # no references to hold: START needs none
+        self.heartbeats = 0
         self.period_us = round(self.period_s * 1e6)
         self.phase = "hello"
         self.sequence = 0
@@ -111,7 +119,11 @@ class HostSession:
             return [self._packet(p.HELLO, p.HELLO_PAYLOAD.pack(self.host_nonce, self.period_us))]
         if self.phase == "arm" and self._retry_due(now_s):
             return [self._packet(p.ARM, p.ARM_PAYLOAD.pack(self.period_us, self.host_nonce, self.challenge, 0))]
+        if self.phase == "configure" and self._retry_due(now_s):
+            return [self._packet(p.CONFIGURE, self.configure)]
         if self.phase == "start" and self._retry_due(now_s):
+            if self.configure is not None:
+                return [self._packet(p.START, p.START_PAYLOAD.pack(1, self.total))]
             self.sent = 0  # the lead again: the rig keeps what it has, and START needs all of it
             return [*self._blocks(self.lead), self._packet(p.START, p.START_PAYLOAD.pack(self.lead, self.total))]
         if self.phase == "finishing":  # everything arrived: stop, and wait a little for the rig's last STATUS
@@ -124,6 +136,13 @@ class HostSession:
             if elapsed > self.total * self.period_s + 1.0:
                 self.phase = "done"  # the rig went quiet: stop with what arrived
                 return [self._packet(p.STOP)]
+            if self.configure is not None:  # the watchdog's heartbeat, one per block time
+                due = int(elapsed / (BLOCK * self.period_s)) + 1
+                if due > self.heartbeats:
+                    self.heartbeats = due
+                    self.sent = min(self.total, due * BLOCK)
+                    return [self._packet(p.STATUS_REQUEST)]
+                return []
             return self._blocks(min(self.total, self.lead + int(elapsed / self.period_s)))
         return []
 
@@ -152,22 +171,26 @@ class HostSession:
             return []
         if packet.type == p.STATUS:
             return self._on_status(p.Status.parse(packet.payload), now_s)
-        if packet.type == p.TELEMETRY:
-            self._on_telemetry(p.parse_telemetry(packet.payload))
+        if packet.type in (p.TELEMETRY, p.INTERACTIVE_TELEMETRY):
+            self._on_telemetry(p.parse_telemetry(packet.payload, packet.type), packet.type == p.TELEMETRY)
         return []
 
     def _on_status(self, status: p.Status | None, now_s: float) -> list[bytes]:
         if status is None:
             return []
         self.status = status
-        if not status.armed:  # the rig ended the session: watchdog, STOP or timeout
-            if self.phase in ("arm", "start"):
+        if not status.armed:  # the rig ended the session: watchdog, STOP, timeout or a refused CONFIGURE
+            if self.phase in ("arm", "configure", "start"):
                 self.phase, self.error = "failed", f"the rig closed the session ({p.REASONS.get(status.reason, status.reason)})"
             elif not self.done:
                 self.phase = "done"  # after our STOP, or the rig stopped on its own (watchdog)
             return []
         if self.phase == "arm":
             self.session_port = status.session_port
+            self.phase = "start" if self.configure is None else "configure"
+            self._answered()
+            return self.poll(now_s)
+        if self.phase == "configure" and status.reason == p.REASON_OK and not status.running:
             self.phase = "start"
             self._answered()
             return self.poll(now_s)
@@ -182,7 +205,7 @@ class HostSession:
             self.last_try_s = -math.inf
         return []
 
-    def _on_telemetry(self, parsed) -> None:
+    def _on_telemetry(self, parsed, prescribed: bool = True) -> None:
         if parsed is None:
             return
         first, block_flags, records = parsed
@@ -190,7 +213,10 @@ class HostSession:
         self.flags_seen |= block_flags
         for offset, record in enumerate(records):
             if first + offset < self.total:
-                self.squared += (record[0] - self.reference_Nmm[first + offset]) ** 2
+                if prescribed:  # against the reference sent
+                    self.squared += (record[0] - self.reference_Nmm[first + offset]) ** 2
+                else:  # against the rig's own reference; the sensor's sign follows the motion
+                    self.squared += (abs(record[0]) - record[2]) ** 2
         self.received = max(self.received, first + len(records))
         if self.received >= self.total and self.phase == "stream":
             self.phase = "finishing"
