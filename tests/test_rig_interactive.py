@@ -166,3 +166,62 @@ def test_c_and_python_engines_give_the_same_duty_on_the_same_datagrams_and_opera
     python, c = logs["python"], logs["c"]
     assert python.shape == c.shape and np.ptp(python[:, 1]) > 0.1
     np.testing.assert_allclose(c[:, 1], python[:, 1], rtol=0, atol=1e-9)
+
+
+def test_an_interactive_stream_over_loopback_records_a_sensible_needle_session(knob, hhc, needle, tmp_path):
+    """stream CASE --interactive against rig-sim --interactive: CONFIGURE, the rig's own step, the recording,
+    the report and figure."""
+    import threading
+
+    import pandas as pd
+
+    from bio2haptic.cli import main
+    from bio2haptic.rig.simulator import UdpRig
+
+    rig = UdpRig(KEY, hhc, knob.plant, seed=3, interactive=needle, operator=load_operator("hand_default"))
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: rig.run(should_stop=stop.is_set), daemon=True)
+    thread.start()
+    key = tmp_path / "key"
+    key.write_bytes(KEY)
+    key.chmod(0o600)
+    try:
+        code = main(["stream", "needle_interactive", "--interactive", "--rig", f"udp://127.0.0.1:{rig.address[1]}",
+                     "--key-file", str(key), "--record", str(tmp_path / "run.csv"), "--seconds", "3.5",
+                     "--out", str(tmp_path / "report")])
+    finally:
+        stop.set()
+        thread.join()
+        rig.close()
+    recording = pd.read_csv(tmp_path / "run.csv")
+    assert {"theta_rad", "omega_rad_s", "z_m", "F_N", "phase", "T_ref_Nmm", "T_Nmm", "alpha"} <= set(recording)
+    if code != 0:  # a loaded machine can starve the host's heartbeat: the rig then stops, and says why
+        assert (recording["flags"].iloc[-1] & p.FLAG_WATCHDOG) and len(recording) < 3500
+    assert len(recording) > 1000
+    theta, omega, torque = (recording[name].to_numpy() for name in ("theta_rad", "omega_rad_s", "T_Nmm"))
+    np.testing.assert_allclose(recording["z_m"], -0.001 + 0.005 * theta / (2 * np.pi), atol=1e-6)  # z0 + lead*θ/2π
+    assert np.ptp(theta) > 1.0 and recording["F_N"].max() > 0.01
+    # The brake resists: its torque on the knob (minus the sensor's, which reads the hand's push towards +θ)
+    # opposes the motion, T_brake·ω <= 0, but for the sensor's noise (a few N mm).
+    moving = np.abs(omega) > 0.1
+    assert moving.sum() > 500
+    assert np.mean(-torque[moving] * omega[moving] > 3.0 * np.abs(omega[moving])) < 0.01
+    if code == 0:
+        report = (tmp_path / "report" / "report.json").read_text()
+        assert "puncture felt" in report and (tmp_path / "report" / "figure.png").stat().st_size > 10_000
+
+
+def test_stream_interactive_refuses_a_case_without_an_interactive_table_in_one_line(tmp_path, capsys):
+    from bio2haptic.cli import main
+
+    key = tmp_path / "key"
+    key.write_bytes(KEY)
+    key.chmod(0o600)
+    assert main(["stream", "needle_fast", "--interactive", "--rig", "udp://127.0.0.1:9", "--key-file", str(key),
+                 "--record", str(tmp_path / "r.csv")]) == 2
+    error = capsys.readouterr().err
+    assert "no [interactive] table" in error and error.count("\n") == 1
+    assert not (tmp_path / "r.csv").exists()
+    assert main(["stream", "needle_interactive", "--interactive", "--rig", "udp://127.0.0.1:9", "--key-file",
+                 str(key), "--record", str(tmp_path / "r.csv"), "--seconds", "-1"]) == 2
+    assert "--seconds" in capsys.readouterr().err and not (tmp_path / "r.csv").exists()
