@@ -12,6 +12,14 @@
 3. Angle-to-torque latency: two replays of one insertion through the interactive step, the
    second with the encoder 0.2 mm deeper from sample k0 on; the periods until the duty
    differs, and until the actuator model's shaft torque has made half of its change.
+4. The C rig's tick with the interactive infusion step linked in (rig_c/bench/timing.c built
+   with INTERACTIVE_DIR): ns per tick of a configured session, the knob turning (goal ≤ 25 µs).
+5. rig-sim in interactive mode (``--rig-seconds``, 60 by default, 0 skips): the rig's loop in
+   this process (its own thread, real-time priority where granted), a host process running
+   ``stream needle_interactive --interactive`` against it, the virtual operator turning the
+   knob; the loop period p50/p99 and the deadline misses (period > 1.5 ms), per engine.
+
+    python benchmarks/interactive.py --only-rig --rig-seconds 20   # sections 4 and 5 only
 """
 
 from __future__ import annotations
@@ -141,17 +149,79 @@ def latency() -> None:
           f"after {half[0] if half.size else 'never'} ms (coil L/R, eddy and fluid lags)")
 
 
+def c_rig_interactive_tick(folder: Path) -> None:
+    from bio2haptic.rig import c_build
+
+    reason = c_build.unavailable()
+    if reason is not None:
+        print(f"4. C rig with the interactive step: not built ({reason})")
+        return
+    step = folder / "infusion_step"
+    export_interactive_c("infusion_interactive", play.interactive_for(load_case("infusion_interactive")), step)
+    made = subprocess.run(["make", "-C", str(c_build.RIG_C), f"O={folder / 'rig'}", f"PYTHON={sys.executable}",
+                           f"INTERACTIVE_DIR={step}", "bench"], capture_output=True, text=True)
+    if made.returncode != 0:
+        sys.exit(f"building rig_c with the interactive step failed:\n{made.stdout}{made.stderr}")
+    timing = subprocess.run([str(folder / "rig" / "rig_timing")], capture_output=True, text=True, check=True)
+    print("4. C rig per call (-O2; goal: tick <= 25 us with the interactive infusion step):")
+    for line in timing.stdout.splitlines():
+        if line.startswith("tick"):
+            print(f"   {line}")
+
+
+def rig_sim_interactive(folder: Path, seconds: float) -> None:
+    import threading
+
+    from bio2haptic.rig.simulator import UdpRig, timing_summary
+
+    knob = load_knob()
+    needle = play.interactive_for(load_case("needle_interactive"))
+    key = os.urandom(32).hex().encode()
+    environment = {**os.environ, "BIO2HAPTIC_RIG_KEY": key.decode(),
+                   "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    print(f"5. rig-sim --interactive needle_interactive, a {seconds:g} s session streamed by a host process:")
+    for engine in ("python", "c"):
+        rig = UdpRig(key, knob.controller("hhc"), knob.plant, engine=engine, interactive=needle,
+                     operator=load_operator("hand_default"))
+        stop = threading.Event()
+        thread = threading.Thread(target=lambda: rig.run(should_stop=stop.is_set, realtime=True), daemon=True)
+        thread.start()
+        since = len(rig.counters.periods_s)
+        host = subprocess.run([sys.executable, "-m", "bio2haptic", "stream", "needle_interactive", "--interactive",
+                               "--rig", f"udp://127.0.0.1:{rig.address[1]}", "--seconds", str(seconds), "--force",
+                               "--record", str(folder / f"{engine}.csv"), "--out", str(folder / engine)],
+                              env=environment, capture_output=True, text=True)
+        periods = list(rig.counters.periods_s)[since:]  # from the host's start to its end
+        stop.set()
+        thread.join()
+        rig.close()
+        session = [line for line in host.stdout.splitlines() if line.startswith("session")]
+        summary = timing_summary(periods)
+        late = int(np.sum(np.asarray(periods) > 1.5e-3))
+        print(f"   {engine:<6} period p50 {summary['period_p50_ms']:.3f} ms, p99 "
+              f"{np.percentile(periods, 99) * 1e3:.3f} ms, max {max(periods) * 1e3:.2f} ms; deadline misses "
+              f"{late} of {len(periods)} periods ({100 * late / len(periods):.2f} %); real-time "
+              f"{'granted' if rig.realtime else 'not granted'}; host: {(session or [host.stderr.strip()[-200:]])[0]}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=200_000, help="C step calls per run (default 200000)")
     parser.add_argument("--runs", type=int, default=3, help="runs of the C timing (default 3)")
+    parser.add_argument("--rig-seconds", type=float, default=60.0,
+                        help="length of the rig-sim interactive session (default 60; 0 skips it)")
+    parser.add_argument("--only-rig", action="store_true", help="sections 4 and 5 only")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
-        play_speed(folder)
-        c_step_time(folder, args.calls, args.runs)
-        latency()
+        if not args.only_rig:
+            play_speed(folder)
+            c_step_time(folder, args.calls, args.runs)
+            latency()
+        c_rig_interactive_tick(folder)
+        if args.rig_seconds > 0:
+            rig_sim_interactive(folder, args.rig_seconds)
 
 
 if __name__ == "__main__":

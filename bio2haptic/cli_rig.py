@@ -109,8 +109,12 @@ def _rig_interactive(args: argparse.Namespace):
 
 def _stream_interactive(args: argparse.Namespace, key: bytes) -> int:
     from .rig.interactive_session import stream_interactive
+    from .rig.realtime import real_time_priority
 
     case = load_case(args.case)
+    if not real_time_priority():  # the heartbeat must reach the rig every 10 ms, inside its 40 ms watchdog
+        print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
+              "the heartbeat", file=sys.stderr)
     out = args.out or Path(f"stream_{case.name}")
     result, report = stream_interactive(case, args.rig, key, args.record, out, seconds=args.seconds,
                                         actuator=args.actuator, force=args.force)

@@ -2,7 +2,9 @@
  * session with the exported HHC, fed one 10-sample REFERENCE block every 10 ticks as the host
  * does. Prints the median, mean, 99.9th percentile and maximum in ns for: tick (with its telemetry
  * flush every 10th), a keyed REFERENCE block, a datagram of another sender (no HMAC) and
- * garbage (framing only). */
+ * garbage (framing only). Built with INTERACTIVE_DIR (an exported interactive step), also the
+ * tick of an interactive session: CONFIGURE with the case's vector, the knob turning at a
+ * constant speed, a STATUS_REQUEST heartbeat every 10 ticks (not timed). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -64,19 +66,11 @@ static void drain(uint8_t *answer) {
         if (answer != NULL) memcpy(answer, buffer, n);
 }
 
-int main(void) {
-    static uint8_t blocks[CALLS / 10 + 4][B2H_MAX_DATAGRAM];
-    static size_t lengths[CALLS / 10 + 4];
+/* HELLO, ARM and the session key: the session `session`, opened at `now`. */
+static void open_session(uint64_t nonce, double now) {
     uint8_t d[B2H_MAX_DATAGRAM], answer[B2H_MAX_OUTGOING], label[32];
-    uint64_t challenge, nonce = 5;
+    uint64_t challenge;
     size_t n;
-    double t0, now = 0.0, measured = 20.0, duty;
-    int k;
-    b2h_rig_state state;
-    if (b2h_rig_init(&rig, KEY, sizeof KEY - 1, NULL, NULL) != B2H_OK) return 1;
-    key = b2h_mac_new();
-    session_key = b2h_mac_new();
-    b2h_mac_set_key(key, KEY, sizeof KEY - 1);
     b2h_put_u32(b2h_put_u64(d + 200, nonce), 1000);
     n = packet(key, B2H_HELLO, d + 200, B2H_HELLO_BYTES, d);
     b2h_rig_on_datagram(&rig, d, n, &HOST, now);
@@ -90,6 +84,65 @@ int main(void) {
     b2h_put_u64(b2h_put_u64(b2h_put_u32(label + 12, session), nonce), challenge);
     b2h_mac_compute(key, label, 32, label);
     b2h_mac_set_key(session_key, label, 32);
+}
+
+#ifdef B2H_INTERACTIVE
+static void interactive_ticks(double now) {
+    static b2h_interactive defaults;
+    uint8_t d[B2H_MAX_DATAGRAM], payload[B2H_CONFIGURE_HEAD + 8 * B2H_PARAMETER_SIZE], *p = payload;
+    double measured = 80.0, omega = 2.0 * 3.14159265358979 * 4.0 / 20.0, t0; /* 4 turns in 20 s */
+    b2h_rig_state state;
+    size_t n;
+    int k, i;
+    b2h_interactive_init(&defaults); /* the case's own vector */
+    *p++ = B2H_INTERACTIVE_MODE;
+    *p++ = 0;
+    p = b2h_put_u32(b2h_put_u16(p, B2H_PARAMETER_SIZE), B2H_PARAMETER_LAYOUT);
+    for (i = 0; i < B2H_PARAMETER_SIZE; ++i) {
+        uint64_t bits;
+        memcpy(&bits, &defaults.p[i], sizeof bits);
+        p = b2h_put_u64(p, bits);
+    }
+    session = 78;
+    open_session(6, now);
+    n = packet(session_key, B2H_CONFIGURE, payload, sizeof payload, d);
+    b2h_rig_on_datagram(&rig, d, n, &HOST, now);
+    b2h_put_u64(b2h_put_u32(payload, 1), 0);
+    n = packet(session_key, B2H_START, payload, B2H_START_BYTES, d);
+    b2h_rig_on_datagram(&rig, d, n, &HOST, now);
+    drain(NULL);
+    for (k = 0; k < CALLS; ++k, now += 1e-3) {
+        if (k % 10 == 0) {
+            n = packet(session_key, B2H_STATUS_REQUEST, NULL, 0, d);
+            b2h_rig_on_datagram(&rig, d, n, &HOST, now);
+        }
+        t0 = ns();
+        b2h_rig_tick(&rig, now, omega * 1e-3 * (k % 20000), measured, 30.0);
+        tick_ns[k] = ns() - t0;
+        drain(NULL);
+    }
+    b2h_rig_get_state(&rig, &state);
+    if (!state.running || !state.interactive) {
+        fprintf(stderr, "the interactive session stopped (reason %d): no timings\n", state.reason);
+        exit(1);
+    }
+    report(B2H_INTERACTIVE_MODE == 1 ? "tick (interactive needle)" : "tick (interactive syringe)", tick_ns, CALLS);
+}
+#endif
+
+int main(void) {
+    static uint8_t blocks[CALLS / 10 + 4][B2H_MAX_DATAGRAM];
+    static size_t lengths[CALLS / 10 + 4];
+    uint8_t d[B2H_MAX_DATAGRAM];
+    size_t n;
+    double t0, now = 0.0, measured = 20.0, duty;
+    int k;
+    b2h_rig_state state;
+    if (b2h_rig_init(&rig, KEY, sizeof KEY - 1, NULL, NULL) != B2H_OK) return 1;
+    key = b2h_mac_new();
+    session_key = b2h_mac_new();
+    b2h_mac_set_key(key, KEY, sizeof KEY - 1);
+    open_session(5, now);
     b2h_put_u64(b2h_put_u32(d + 200, 30), 0);
     n = packet(session_key, B2H_START, d + 200, B2H_START_BYTES, d); /* numbered before the blocks */
     for (k = 0; k < CALLS / 10 + 4; ++k) lengths[k] = block(10 * (uint64_t)k, blocks[k]);
@@ -129,6 +182,13 @@ int main(void) {
         tick_ns[k] = ns() - t0;
     }
     report("garbage (framing only)", tick_ns, CALLS);
+#ifdef B2H_INTERACTIVE
+    n = packet(session_key, B2H_STOP, NULL, 0, d); /* the prescribed session ends; an interactive one opens */
+    b2h_rig_on_datagram(&rig, d, n, &HOST, now);
+    b2h_rig_tick(&rig, now, 0.0, 20.0, 30.0);
+    drain(NULL);
+    interactive_ticks(now + 3.0);
+#endif
     b2h_rig_release(&rig);
     return 0;
 }
