@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import socket
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -27,6 +28,7 @@ from .host import HostSession, StreamResult
 __all__ = ["Recorder", "StreamResult", "stream"]
 
 FLUSH_S = 0.1
+HEARTBEAT_S = 0.01  # interactive mode: a STATUS_REQUEST every 10 ms keeps the rig's 40 ms watchdog fed
 COLUMNS = ("t_s", "sample", "T_ref_Nmm", "T_Nmm", "alpha", "coil_C", "flags")
 UNITS = ("s", "", "N·mm", "N·mm", "", "°C", "")  # TDMS unit_string of each channel (LabVIEW shows it)
 # interactive mode: the knob's motion and the tissue's answer first (docs/rig-protocol.md, "The recording")
@@ -138,6 +140,14 @@ def _last_status(session: HostSession, link: socket.socket, started: float, wait
         session.receive(datagram, time.perf_counter() - started)
 
 
+def _heartbeat(session: HostSession, send, finished: threading.Event, period_s: float = HEARTBEAT_S) -> None:
+    while not finished.wait(period_s):
+        try:
+            send(session.heartbeat())
+        except OSError:
+            return
+
+
 def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float = 0.03, period_s: float = 1e-3,
            progress=True, answer_timeout_s: float = 1.0, on_telemetry=None, on_session=None,
            stop_event=None, configure: bytes | None = None, mode: str | None = None) -> StreamResult:
@@ -181,6 +191,9 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
 
     stopped_by_user = False
     started = last_report = time.perf_counter()
+    finished = threading.Event()
+    if configure is not None:  # the watchdog's heartbeat apart from the loop, which may wait on a disk's fsync
+        threading.Thread(target=_heartbeat, args=(session, send, finished), daemon=True).start()
     try:
         while not session.done:
             if stop_event is not None and stop_event.is_set():
@@ -203,6 +216,7 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
     except KeyboardInterrupt:
         stopped_by_user = True
     finally:
+        finished.set()
         try:
             send(session.stop())
         except OSError:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import secrets
+import threading
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -63,6 +64,7 @@ class HostSession:
         if self.configure is not None:
             self.lead = 1  # no references to hold: START needs none
         self.heartbeats = 0
+        self.numbering = threading.Lock()
         self.period_us = round(self.period_s * 1e6)
         self.phase = "hello"
         self.sequence = 0
@@ -84,9 +86,15 @@ class HostSession:
 
     # -- sending ----------------------------------------------------------------------------
     def _packet(self, packet_type: int, payload: bytes = b"") -> bytes:
-        self.sequence += 1
+        with self.numbering:  # client.stream's heartbeat thread numbers packets too
+            self.sequence += 1
+            sequence = self.sequence
         key = self.key if packet_type in p.PRE_SESSION else self.session_key
-        return p.encode(key, packet_type, self.session, self.sequence, payload)
+        return p.encode(key, packet_type, self.session, sequence, payload)
+
+    def heartbeat(self) -> list[bytes]:
+        """A STATUS_REQUEST while an interactive session streams (for a thread apart from poll's)."""
+        return [self._packet(p.STATUS_REQUEST)] if self.configure is not None and self.phase == "stream" else []
 
     def _blocks(self, up_to: int) -> list[bytes]:
         """Whole blocks until ``up_to`` samples are sent (a block may run past it)."""
@@ -140,7 +148,6 @@ class HostSession:
                 due = int(elapsed / (BLOCK * self.period_s)) + 1
                 if due > self.heartbeats:
                     self.heartbeats = due
-                    self.sent = min(self.total, due * BLOCK)
                     return [self._packet(p.STATUS_REQUEST)]
                 return []
             return self._blocks(min(self.total, self.lead + int(elapsed / self.period_s)))
@@ -196,6 +203,8 @@ class HostSession:
             return self.poll(now_s)
         if self.phase == "start" and status.running:
             self.phase, self.running_since_s = "stream", now_s
+            if self.configure is not None:
+                self.sent = self.total  # the session's length: the rig makes every sample itself
             return self.poll(now_s)
         if self.phase == "start" and status.reason == p.REASON_NO_LEAD:
             self.start_tries += 1
