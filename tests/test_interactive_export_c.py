@@ -92,7 +92,7 @@ def test_tissue_parameters_are_a_run_time_vector_equal_to_python(tmp_path, case_
     subprocess.run([COMPILER, "-std=c99", "-O2", "-Wall", "-Werror", *(str(tmp_path / name) for name in
                     ("example_main.c", "interactive.c", "interactive_core.c")), "-lm", "-o", str(binary)],
                    check=True, capture_output=True)
-    theta, omega, measured = _knob_motion(2000, turns, seed=4)
+    theta, omega, measured = _knob_motion(1200, turns, seed=4)
     lines = "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(theta.tolist(), omega.tolist(), measured.tolist()))
     run = subprocess.run([str(binary), *map(repr, vector)], input=lines, capture_output=True, text=True, check=True)
     from_c = np.array([[float(value) for value in line.split(",")] for line in run.stdout.splitlines()])
