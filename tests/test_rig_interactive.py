@@ -171,11 +171,12 @@ def test_c_and_python_engines_give_the_same_duty_on_the_same_datagrams_and_opera
 def test_an_interactive_stream_over_loopback_records_a_sensible_needle_session(knob, hhc, needle, tmp_path):
     """stream CASE --interactive against rig-sim --interactive: CONFIGURE, the rig's own step, the recording,
     the report and figure."""
+    import subprocess
+    import sys
     import threading
 
     import pandas as pd
 
-    from bio2haptic.cli import main
     from bio2haptic.rig.simulator import UdpRig
 
     rig = UdpRig(KEY, hhc, knob.plant, seed=3, interactive=needle, operator=load_operator("hand_default"))
@@ -186,14 +187,19 @@ def test_an_interactive_stream_over_loopback_records_a_sensible_needle_session(k
     key.write_bytes(KEY)
     key.chmod(0o600)
     try:
-        code = main(["stream", "needle_interactive", "--interactive", "--rig", f"udp://127.0.0.1:{rig.address[1]}",
-                     "--key-file", str(key), "--record", str(tmp_path / "run.csv"), "--seconds", "3.5",
-                     "--out", str(tmp_path / "report")])
+        for attempt in range(3):  # a loaded machine can starve the host: the watchdog ends it; tried again
+            record, out = tmp_path / f"run{attempt}.csv", tmp_path / f"report{attempt}"
+            code = subprocess.run([sys.executable, "-m", "bio2haptic", "stream", "needle_interactive", "--interactive",
+                                   "--rig", f"udp://127.0.0.1:{rig.address[1]}", "--key-file", str(key), "--record",
+                                   str(record), "--seconds", "3.5", "--out", str(out)], capture_output=True,
+                                  timeout=300).returncode  # a process of its own: the rig's loop keeps this one's GIL
+            if code == 0:
+                break
     finally:
         stop.set()
         thread.join()
         rig.close()
-    recording = pd.read_csv(tmp_path / "run.csv")
+    recording = pd.read_csv(record)
     assert {"theta_rad", "omega_rad_s", "z_m", "F_N", "phase", "T_ref_Nmm", "T_Nmm", "alpha"} <= set(recording)
     if code != 0:  # a loaded machine can starve the host's heartbeat: the rig then stops, and says why
         assert (recording["flags"].iloc[-1] & p.FLAG_WATCHDOG) and len(recording) < 3500
@@ -207,8 +213,8 @@ def test_an_interactive_stream_over_loopback_records_a_sensible_needle_session(k
     assert moving.sum() > 500
     assert np.mean(-torque[moving] * omega[moving] > 3.0 * np.abs(omega[moving])) < 0.01
     if code == 0:
-        report = (tmp_path / "report" / "report.json").read_text()
-        assert "puncture felt" in report and (tmp_path / "report" / "figure.png").stat().st_size > 10_000
+        report = (out / "report.json").read_text()
+        assert "puncture felt" in report and (out / "figure.png").stat().st_size > 10_000
 
 
 def test_stream_interactive_refuses_a_case_without_an_interactive_table_in_one_line(tmp_path, capsys):
