@@ -96,13 +96,11 @@ def test_tissue_parameters_are_a_run_time_vector_equal_to_python(tmp_path, case_
     lines = "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(theta.tolist(), omega.tolist(), measured.tolist()))
     run = subprocess.run([str(binary), *map(repr, vector)], input=lines, capture_output=True, text=True, check=True)
     from_c = np.array([[float(value) for value in line.split(",")] for line in run.stdout.splitlines()])
-    function = core_function(interactive)
+    rolled = core_function(interactive).mapaccum("rolled", theta.size)  # the Python step, sample after sample
     state = np.array(interactive.initial_state(), dtype=float)
     state[0] = vector[1] if interactive.mode == "needle" else state[0]  # depth at θ = 0 from this z0
-    python = np.empty_like(from_c)
-    for k in range(theta.size):
-        new_state, outputs = function(state, [theta[k], omega[k], measured[k]], vector)
-        state, python[k] = np.asarray(new_state).ravel(), np.asarray(outputs).ravel()
+    _, outputs = rolled(state, np.vstack([theta, omega, measured]), np.tile(np.array(vector)[:, None], theta.size))
+    python = np.asarray(outputs).T
     scale = np.maximum(np.max(np.abs(python), axis=0), 1e-30)
     np.testing.assert_allclose(from_c / scale, python / scale, rtol=0, atol=1e-9)
     case_run, _ = RolledStep(interactive.step_function).run(interactive.initial_state(),
