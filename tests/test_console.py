@@ -416,3 +416,45 @@ def test_beyond_loopback_the_page_needs_the_printed_token(tmp_path):
 class NoRedirect(urllib.request.HTTPRedirectHandler):
     def redirect_request(self, *args):
         return None
+
+
+def test_an_interactive_case_streams_its_tissue_step_and_the_live_view_gets_the_knob(tmp_path):
+    """The console's runner sends the case's CONFIGURE; the live samples carry θ, ω and the depth."""
+    import threading
+
+    from bio2haptic.console.case_view import CaseView
+    from bio2haptic.interactive import play
+    from bio2haptic.interactive.operator import load_operator
+    from bio2haptic.knob import load_knob
+    from bio2haptic.loop import make_controller
+    from bio2haptic.rig.simulator import UdpRig
+
+    case = load_case("needle_interactive")
+    session = play.interactive_for(case)
+    plant, parameters, tables = load_knob()
+    simulator = UdpRig(KEY, make_controller("hhc", parameters, tables), plant, seed=5, interactive=session,
+                       operator=load_operator("hand_default"))
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: simulator.run(should_stop=stop.is_set), daemon=True)
+    thread.start()
+    try:
+        view = CaseView.__new__(CaseView)  # only its choice of session, without a page
+        view.case = case
+        configure, mode, samples = view._interactive_session()
+        assert mode == "needle" and samples == round(120.0 / session.dt_s)
+        runner = StreamRunner(KEY, page_silence_s=None)
+        runner.start(None, f"udp://127.0.0.1:{simulator.address[1]}", tmp_path / "run.csv", case.name, "page",
+                     interactive=(configure, mode, 3000))
+        runner.thread.join(timeout=120)
+    finally:
+        stop.set()
+        thread.join()
+        simulator.close()
+    live = runner.live
+    assert live.done and not live.error, live.error
+    states = [sample[-1] for sample in live.samples]
+    assert states and {"theta_rad", "omega_rad_s", "depth_m_or_volume_m3"} <= set(states[-1])
+    turned = [state["theta_rad"] for state in states]
+    assert max(turned) > 0.1  # the virtual operator turned the knob, and the page would see it
+    from bio2haptic.console.live_view import _tissue_value
+    assert live.total_samples == 3000 and _tissue_value(live, live.samples[-1]) == states[-1]["force_N_or_pressure_Pa"]

@@ -27,6 +27,7 @@ from .background import error_html
 STATUS_COLOURS = {"pass": "#1b7f3b", "warn": "#b26a00", "fail": "#b00020"}
 UNIT_WORDS = {"m", "m2", "m3", "s", "Pa", "N", "Nmm", "mm", "kg", "Hz", "C", "K", "rad", "V", "A"}
 PLOT_POINTS = 4000  # the reference is drawn from at most this many samples
+INTERACTIVE_SESSION_S = 120.0  # an interactive case on the rig runs until STOP, or this long
 
 
 def unit_of(key: str) -> str:
@@ -197,6 +198,17 @@ class CaseView:
         background.run(self.doc, lambda: play.play_case(case, out),
                        lambda result, error: self._finished("Play", result, error))
 
+    def _interactive_session(self):
+        """A case with [interactive] runs its tissue step on the rig: (CONFIGURE, mode, samples); else None."""
+        if not self.case.interactive:
+            return None
+        from ..interactive import play
+        from ..knob import KNOB_ACTUATOR
+        from ..rig.interactive_session import configure_message
+
+        session = play.interactive_for(self.case, KNOB_ACTUATOR)
+        return configure_message(session), session.mode, int(round(INTERACTIVE_SESSION_S / session.dt_s))
+
     def stream(self) -> None:
         from ..perception import refuse_failed
 
@@ -207,7 +219,9 @@ class CaseView:
                 if not record.exists():
                     break
                 record = self.out_dir / f"{self.case.name}_{self._stamp()}-{count}.csv"
-            self.runner.start(self.reference, self.rig.value.strip(), record, self.case.name, self.doc.session_context.id)
+            interactive = self._interactive_session()
+            self.runner.start(None if interactive else self.reference, self.rig.value.strip(), record, self.case.name,
+                              self.doc.session_context.id, interactive=interactive)
         except REPORTED_ERRORS as error:
             self.message.text = error_html(error_message(error))
             return

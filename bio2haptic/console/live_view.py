@@ -57,7 +57,8 @@ class LiveView:
         """Show this stream (the one the page just started)."""
         self.live, self.cursor = live, 0
         self.source.data = dict(t_s=[], T_ref_Nmm=[], T_Nmm=[], alpha=[], tissue=[])
-        self.tissue.title.text = f"tissue signal [{live.reference.scaling.unit}]"
+        self.tissue.title.text = ("tissue force [N] or pressure [Pa], from the rig" if live.reference is None
+                                  else f"tissue signal [{live.reference.scaling.unit}]")
         self.stop_button.disabled = False
 
     def stop(self) -> None:
@@ -74,10 +75,9 @@ class LiveView:
         new = live.samples[self.cursor:]
         self.cursor += len(new)
         if new:
-            signal = live.reference.signal
             self.source.stream(dict(t_s=[s[0] * PERIOD_S for s in new], T_ref_Nmm=[s[1] for s in new],
                                     T_Nmm=[s[2] for s in new], alpha=[s[3] for s in new],
-                                    tissue=[float(signal[min(s[0], signal.size - 1)]) for s in new]),
+                                    tissue=[_tissue_value(live, s) for s in new]),
                                rollover=WINDOW_POINTS)
         self.ticks += 1
         if self.ticks % TEXT_EVERY and not live.done:
@@ -85,7 +85,9 @@ class LiveView:
         status = self._status_html(live)
         if status != self.status.text:
             self.status.text = status
-        if live.samples:
+        if live.samples and live.reference is None:  # an interactive session: the tissue's state is the rig's
+            self.state.text = "tissue and knob, from the rig" + _knob_html(live.samples[-1][5])
+        elif live.samples:
             sample = min(live.samples[-1][0], live.reference.phase.size - 1)
             self.state.text = (f"tissue: <b>{escape(str(live.reference.phase[sample]))}</b>, "
                                f"{live.reference.signal[sample]:.4g} {live.reference.scaling.unit} at model time "
@@ -99,7 +101,7 @@ class LiveView:
         lines = [f"<b>{escape(live.case)}</b> to {escape(str(live.record))} (stream process "
                  f"{'real-time' if live.realtime else 'at normal priority'})",
                  f"host phase <b>{escape(live.phase)}</b>; "
-                 f"received {live.received * PERIOD_S:.2f} of {live.reference.t_s.size * PERIOD_S:.2f} s"]
+                 f"received {live.received * PERIOD_S:.2f} of {live.total_samples * PERIOD_S:.2f} s"]
         if status is not None:
             auth, replay, malformed, other = status.dropped
             lines.append(f"rig: armed <b>{'yes' if status.armed else 'no'}</b>, running "
@@ -118,6 +120,14 @@ class LiveView:
                          else f"<b>stream ended</b>{' (stopped)' if result.stopped_by_user else ''}: "
                          f"{result.samples_received} samples received, RMSE {result.rmse_Nmm:.2f} N mm")
         return "<br>".join(lines)
+
+
+def _tissue_value(live, sample) -> float:
+    """The tissue's signal at a live sample: the rig's (interactive) or the streamed reference's."""
+    if live.reference is None:
+        return float(sample[5].get("force_N_or_pressure_Pa", float("nan")))
+    signal = live.reference.signal
+    return float(signal[min(sample[0], signal.size - 1)])
 
 
 def _knob_html(state: dict) -> str:

@@ -19,6 +19,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from kernel.validation import ParameterError
 
 from .. import atomic
@@ -45,13 +47,14 @@ class Live:
     case: str
     record: Path
     owner: str  # the Bokeh session that started it
-    reference: object  # the TorqueReference streamed: its tissue signal and phase give the tissue's state
+    reference: object  # the TorqueReference streamed (its tissue signal and phase: the tissue's state); None: interactive
     started: float = field(default_factory=time.time)
     samples: list = field(default_factory=list)  # (sample, T_ref_Nmm, T_Nmm, alpha, flags, knob_state)
     phase: str = "starting"  # the host session's phase (bio2haptic.rig.host)
     received: int = 0
     status: object = None  # the rig's last STATUS (protocol.Status)
     realtime: bool = False  # the stream's process got real-time scheduling (SCHED_FIFO)
+    total_samples: int = 0  # the stream's length in periods
     result: object = None
     error: str = ""
     done: bool = False
@@ -62,18 +65,19 @@ class Live:
     silent_stop_at: float | None = None  # time.monotonic() (system-wide) when that STOP was sent
 
 
-KNOB_WORDS = ("angle", "speed", "depth", "volume")  # knob and tissue fields shown when the rig sends them
+KNOB_WORDS = ("angle", "theta", "speed", "omega", "depth", "volume", "force", "pressure", "phase")  # shown when sent
 
 
 def knob_state(record) -> dict:
-    """The knob's angle and speed, the needle's depth, the infused volume of a telemetry record, when it names them.
+    """The knob's angle and speed, the needle's depth or the infused volume of a telemetry record, if it has them.
 
-    Today's record is five numbers (protocol.TELEMETRY_RECORD: T_meas, alpha, T_ref, coil
-    temperature, flags) and holds none; a record with names (a named tuple, or the
-    protocol's ``TELEMETRY_FIELDS`` if it declares them) shows every field whose name says
-    one of these, with the unit its name carries.
+    A prescribed-playback record (protocol.TELEMETRY_RECORD: T_meas, alpha, T_ref, coil
+    temperature, flags) holds none; an interactive one (protocol.INTERACTIVE_FIELDS) holds
+    θ, ω and the depth or volume; a named tuple shows every field whose name says one of
+    these, with the unit its name carries.
     """
-    names = getattr(record, "_fields", None) or getattr(protocol, "TELEMETRY_FIELDS", None)
+    names = getattr(record, "_fields", None) or \
+        (protocol.INTERACTIVE_FIELDS if len(record) == len(protocol.INTERACTIVE_FIELDS) else None)
     named = dict(zip(names, record)) if names and len(names) == len(record) else {}
     return {name: float(value) for name, value in named.items() if any(word in name for word in KNOB_WORDS)}
 
@@ -89,7 +93,7 @@ def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
     from ..rig.client import stream
     from ..rig.realtime import real_time_priority
 
-    reference_Nmm = inbox.get()
+    reference_Nmm, configure, mode = inbox.get()  # configure and mode: an interactive session (else None)
     out.put(("realtime", real_time_priority()))
     batch, session, last = [], [], [0.0]
 
@@ -109,7 +113,7 @@ def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
 
     try:
         result = stream(reference_Nmm, url, key, record, progress=False, on_telemetry=on_telemetry,
-                        on_session=session.append, stop_event=stop_event)
+                        on_session=session.append, stop_event=stop_event, configure=configure, mode=mode)
         if session:
             report()
         out.put(("done", result, ""))
@@ -133,8 +137,12 @@ class StreamRunner:
     def busy(self) -> bool:
         return self.live is not None and not self.live.done
 
-    def start(self, reference, url: str, record: Path, case: str, owner: str) -> Live:
-        """Start streaming; refuses a second stream and a console started without a key."""
+    def start(self, reference, url: str, record: Path, case: str, owner: str, interactive=None) -> Live:
+        """Start streaming; refuses a second stream and a console started without a key.
+
+        ``interactive``: (CONFIGURE payload, mode, samples) to run the case's tissue step on
+        the rig for that many periods instead of playing ``reference``.
+        """
         from ..rig.client import check_record_path
         from ..rig.protocol import parse_url
 
@@ -146,7 +154,8 @@ class StreamRunner:
         with self.lock:
             if self.busy:
                 raise ParameterError(f"a stream of {self.live.case} is already running; press STOP first")
-            live = self.live = Live(case, Path(record), owner, reference)
+            live = self.live = Live(case, Path(record), owner, reference,
+                                    total_samples=reference.t_s.size if interactive is None else interactive[2])
             # kept by the runner: a queue the parent drops before the child has unpickled it is gone
             self.stop_event, out, self.inbox = self.context.Event(), self.context.Queue(), self.context.Queue()
             process = self.context.Process(target=_child, name="console-stream", daemon=True,
@@ -154,7 +163,11 @@ class StreamRunner:
             # the reference goes through a queue (its own thread writes it): as an argument it
             # fills the spawn pipe and start() waits seconds, on a loaded machine, for the
             # child's interpreter to read it, holding up the page's server
-            self.inbox.put(reference.torque_Nmm)
+            if interactive is None:
+                self.inbox.put((reference.torque_Nmm, None, None))
+            else:
+                configure, mode, samples = interactive
+                self.inbox.put((np.zeros(samples), configure, mode))  # the reference sets the length only
             process.start()
             live.answered = time.monotonic()  # the page's silence counts from here
             self.thread = threading.Thread(target=self._follow, args=(live, process, out), daemon=True)
