@@ -14,7 +14,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from . import cli_batch, cli_rig, cli_tools, interrupts
+from . import cli_batch, cli_rig, cli_tools, interrupts, progress
 from .cli_common import check_actuator
 from .cases import Case, check_library, load_case
 from .control.registry import CONTROLLER_NAMES
@@ -163,6 +163,9 @@ def _build_parser() -> argparse.ArgumentParser:
     study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml")
     study.add_argument("--out", type=Path, default=Path("pwm_study"), help="output folder (default pwm_study)")
     study.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    for name in PROGRESS_COMMANDS:
+        commands.choices[name].add_argument("--quiet", action="store_true",
+                                            help="no progress display (it is shown only on a terminal anyway)")
     return parser
 
 
@@ -376,13 +379,14 @@ def _diagnose(args: argparse.Namespace) -> None:
     from .diagnose.engine import significant
     from .diagnose.report import diagnosis_provenance, run_diagnosis, write_outputs
     from .plots import check_figure_path
+    from .progress import Progress
 
     outputs = [path for path in (args.json, args.figure) if path is not None]
     if args.figure is not None:
         check_figure_path(args.figure)
     io.refuse_overwrite(outputs, args.force)  # before the work, not after it
-    d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout=args.holdout,
-                      progress=lambda message: print(f"  {message} ...", file=sys.stderr, flush=True))
+    with Progress(None, "diagnosis") as progress:
+        d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout=args.holdout, progress=progress)
     for warning in d.warnings:
         print(f"warning         {warning}")
     print(f"verdict         {d.verdict}")
@@ -421,8 +425,13 @@ COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "
             "play": _play, **cli_rig.HANDLERS, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 
 
+# Commands whose long work shows progress on a terminal; --quiet turns it off.
+PROGRESS_COMMANDS = ("render", "identify", "diagnose", "diagnose-batch", "sweep")
+
+
 def _run(args: argparse.Namespace) -> int:
     """Run the command's function; its exit code (0 unless it returns one)."""
+    progress.set_quiet(getattr(args, "quiet", False))
     return COMMANDS[args.command](args) or 0
 
 

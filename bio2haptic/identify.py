@@ -21,6 +21,7 @@ from kernel.validation import ParameterError
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel
 from .control.tables import HHCTables, breakpoint_rate_Nmm_s
+from .progress import Progress
 
 BINS = 20  # duty bins over [0, 1] for the branch means (5 % of duty each)
 PAPER_SWEEP_FREQUENCIES_HZ = (0.1, 0.5, 1.0)
@@ -149,12 +150,14 @@ def _half_duty_gap(sweep: SweepBranches, backbone_torque, backbone_alpha, grid) 
 def model_sweeps(model: ActuatorModel, frequencies_Hz=PAPER_SWEEP_FREQUENCIES_HZ, *, periods: float = 3.0,
                  omega_rad_s: float = 1.0, seed: int = 0) -> list[SweepBranches]:
     """Run the paper's full-range sinusoidal sweeps on the actuator model."""
-    result = []
-    for frequency in frequencies_Hz:
-        t = np.arange(0.0, periods / frequency, model.dt_s)
-        alpha = 0.5 - 0.5 * np.cos(2.0 * np.pi * frequency * t)
-        run = model.simulate(alpha, omega_rad_s, seed=seed)
-        result.append(branches(t, alpha, run.T_Nmm))
+    result, frequencies_Hz = [], tuple(frequencies_Hz)
+    with Progress(len(frequencies_Hz), "sweep") as progress:
+        for frequency in frequencies_Hz:
+            t = np.arange(0.0, periods / frequency, model.dt_s)
+            alpha = 0.5 - 0.5 * np.cos(2.0 * np.pi * frequency * t)
+            run = model.simulate(alpha, omega_rad_s, seed=seed)
+            result.append(branches(t, alpha, run.T_Nmm))
+            progress.step(f"{frequency:g} Hz")
     return result
 
 

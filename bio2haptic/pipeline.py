@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from kernel.validation import ParameterError
 from . import atomic, io, perception, plots
 from .cases import Case
 from .knob import KNOB_ACTUATOR, Knob, check_controller, knob_files, load_knob
+from .progress import Progress
 from .provenance import provenance
 from .reference import MODES, TorqueReference
 from .tissue import TissueSignal, case_files, case_parameters, features, plateau_Nmm, tissue_signal, torque_reference
@@ -30,6 +30,7 @@ __all__ = ["Rendering", "Family", "render", "write", "render_family", "write_fam
            "prepare_reference", "case_inputs", "RENDER_OUTPUTS"]
 
 RENDER_OUTPUTS = ("reference.csv", "closed_loop.csv", "report.json", "figure.png")
+RENDER_STEPS = 2  # progress steps of one rendering: reference and checks, closed loop
 CLOSED_LOOP_COLUMNS = ("t_s", "T_ref_Nmm", "T_Nmm", "T_true_Nmm", "alpha", "current_A", "coil_C", "housing_C")
 
 
@@ -61,10 +62,6 @@ class Rendering:
         return write(self, out_dir, force=force)
 
 
-def _say(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
-
-
 def case_inputs(case: Case, actuator: str | Path = KNOB_ACTUATOR) -> dict[str, Path | None]:
     """The files a rendering of the case reads: the case, its parameter sets, the knob's."""
     return {**case_files(case), **knob_files(actuator)}
@@ -88,17 +85,24 @@ def prepare_reference(case: Case, controller: str = "hhc", knob: Knob | None = N
 
 
 def render(case: Case, knob: Knob | None = None, *, controller: str | None = None, seed: int = 0,
-           thresholds: perception.Thresholds = perception.Thresholds()) -> Rendering:
-    """Render one case on a knob (default: the built-in ``mrf_knob``) without writing anything."""
+           thresholds: perception.Thresholds = perception.Thresholds(), progress: Progress | None = None) -> Rendering:
+    """Render one case on a knob (default: the built-in ``mrf_knob``) without writing anything.
+
+    ``progress`` (a :class:`~bio2haptic.progress.Progress`) is advanced by the two steps of
+    the rendering; without one, the rendering shows its own.
+    """
+    if progress is None:
+        with Progress(RENDER_STEPS, "render") as own:
+            return render(case, knob, controller=controller, seed=seed, thresholds=thresholds, progress=own)
     knob = knob or load_knob()
     started = time.perf_counter()
     controller = check_controller(controller or case.controller)
     tissue, reference, checks = prepare_reference(case, controller, knob, thresholds)
-    _say(f"[{case.name}] tissue model, reference and checks: {reference.t_s.size} samples at 1 kHz "
-         f"({time.perf_counter() - started:.1f} s)")
+    progress.step(f"[{case.name}] tissue model, reference and checks: {reference.t_s.size} samples at 1 kHz "
+                  f"({time.perf_counter() - started:.1f} s)")
     loop, bandwidth = knob.closed_loop(controller)
     run = loop.simulate(reference.torque_Nmm, seed=seed, engine="compiled")
-    _say(f"[{case.name}] closed loop ({controller}) done ({time.perf_counter() - started:.1f} s)")
+    progress.step(f"[{case.name}] closed loop ({controller}) done ({time.perf_counter() - started:.1f} s)")
     checks.append(perception.fidelity_check(run.T_ref_Nmm, run.T_Nmm, thresholds))
     report = _report(case, controller, tissue, reference, run, checks, bandwidth, time.perf_counter() - started)
     report["actuator"] = {"parameter_set": str(knob.actuator), "file": str(knob.actuator_file),
@@ -203,7 +207,9 @@ def render_family(cases: list[Case], knob: Knob | None = None, *, controller: st
     knob = knob or load_knob()
     if scaling is not None:
         cases = shared_scaling(cases, scaling)
-    renderings = [render(case, knob, controller=controller, seed=seed, thresholds=thresholds) for case in cases]
+    with Progress(RENDER_STEPS * len(cases), "render") as progress:
+        renderings = [render(case, knob, controller=controller, seed=seed, thresholds=thresholds, progress=progress)
+                      for case in cases]
     plateaus = [rendering.report["plateau_Nmm"] for rendering in renderings]
     check = perception.discriminability_check(names, plateaus, thresholds)
     table = pd.DataFrame({

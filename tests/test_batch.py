@@ -88,14 +88,15 @@ def _table(out: Path) -> pd.DataFrame:
 
 
 def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_row(recordings, tmp_path, scheduler,
-                                                                                   capsys):
+                                                                                   capsys, monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # progress as lines, though the output is captured
     out = tmp_path / "batch"
     command = ["diagnose-batch", str(recordings), "--kind", "damper", "--out", str(out), "--scheduler", scheduler]
     assert main(command) == 1  # one recording failed
     captured = capsys.readouterr()
     assert "diagnosed 3, reused 0, failed 1" in captured.out
     assert "4 recordings: 0 reports up to date, 4 to diagnose on 2 workers" in captured.err
-    assert "diagnosis 4/4" in captured.err and "ETA" in captured.err
+    assert "diagnosis 4/4" in captured.err and "ETA 0 s" in captured.err and "failed 1" in captured.err
     assert captured.err.strip().splitlines()[-1].startswith("bio2haptic diagnose-batch: error: 1 of 4 recordings")
 
     assert sorted(path.name for path in (out / "reports").iterdir()) == ["hysteretic.json", "lagging.json",

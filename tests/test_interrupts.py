@@ -19,7 +19,7 @@ LONG_RENDER = ["render", "--Q", "1e-10", "--kappa", "1e-17", "--playback-s", "12
 def start(arguments, tmp_path):
     return subprocess.Popen([sys.executable, "-m", "bio2haptic", *arguments], cwd=tmp_path, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
-                            env={**os.environ, "PYTHONPATH": str(WORKTREE)})
+                            env={**os.environ, "PYTHONPATH": str(WORKTREE), "BIO2HAPTIC_PROGRESS": "lines"})
 
 
 def wait_for_progress(process) -> list[str]:
@@ -86,7 +86,7 @@ def test_a_signal_while_starting_or_identifying_the_knob(tmp_path, signal_number
     returned, lines = finish(process)
     assert returned == code
     assert not any("Traceback" in line for line in lines)
-    stops = [line for line in lines if not line.startswith("[")]  # progress lines begin with [case]
+    stops = [line for line in lines if not line.startswith("render ")]  # progress lines begin with the work
     assert len(stops) == 1 and f"interrupted by {signal.Signals(signal_number).name}" in stops[0]
     assert nothing_written(tmp_path) == []
 

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
-import time
 from contextlib import contextmanager
 
 from kernel.validation import ParameterError
@@ -85,31 +83,3 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *, pro
 def worker_count(client) -> int:
     """How many workers the client's cluster has now (at least 1 for the arithmetic of an ETA)."""
     return max(1, len(client.scheduler_info(n_workers=-1).get("workers", {})))
-
-
-class Progress:
-    """One line per finished item on stderr: counts, elapsed time and an ETA.
-
-    The ETA is the mean time between finished items of this run times the items left,
-    so it includes queueing and the parallelism of the cluster.
-    """
-
-    def __init__(self, total: int, what: str, stream=None) -> None:
-        self.total = total
-        self.what = what
-        self.stream = sys.stderr if stream is None else stream
-        self.counts: dict[str, int] = {}
-        self.started = time.perf_counter()
-        self.done = 0
-        self.timed = 0  # items that took work in this run (not reused)
-
-    def update(self, outcome: str, name: str, *, worked: bool = True) -> None:
-        self.done += 1
-        self.timed += worked
-        self.counts[outcome] = self.counts.get(outcome, 0) + 1
-        elapsed = time.perf_counter() - self.started
-        left = self.total - self.done
-        eta = f"{elapsed / self.timed * left:.0f} s" if self.timed and left else ("0 s" if not left else "?")
-        counts = ", ".join(f"{key} {value}" for key, value in sorted(self.counts.items()))
-        print(f"{self.what} {self.done:{len(str(self.total))}d}/{self.total} {outcome}: {name}  ({counts}; "
-              f"elapsed {elapsed:.0f} s, ETA {eta})", file=self.stream, flush=True)

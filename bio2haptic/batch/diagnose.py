@@ -36,7 +36,8 @@ from bio2haptic.cases import load_case
 from bio2haptic.kinds import KINDS
 from kernel.validation import ParameterError
 
-from .cluster import Progress, worker_count
+from ..progress import Progress
+from .cluster import worker_count
 
 RECORDING_SUFFIXES = (".csv", ".tdms", ".parquet")
 REPORTS = "reports"
@@ -226,7 +227,7 @@ def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, su
         report = outcome["report"]
         if report is None:
             rows[recording] = _row(recording, sha, "failed", None, outcome["error"], outcome["seconds"], out)
-            progress.update("failed", recording.name)
+            progress.step(recording.name, "failed")
             continue
         report["provenance"]["inputs"] = {"recording": {"path": str(recording), "sha256": sha}}
         if subject["case"] is not None:
@@ -234,7 +235,7 @@ def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, su
         report["batch"] = {"recording": str(recording), **subject}
         _write_report(report_path(out, recording), report)
         rows[recording] = _row(recording, sha, "diagnosed", report, None, outcome["seconds"], out)
-        progress.update("diagnosed", recording.name)
+        progress.step(recording.name, "diagnosed")
 
 
 def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, case: str | None = None,
@@ -254,7 +255,7 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
     force : bool
         Diagnose every recording again, even one whose report is up to date.
     progress_stream : file, optional
-        Where the progress lines go (default stderr).
+        Where the progress goes (default stderr; shown only on a terminal, see bio2haptic.progress).
 
     Returns
     -------
@@ -289,8 +290,8 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
             rows[recording] = _row(recording, sha, "reused", report, None, 0.0, out)
     progress = Progress(len(todo), "diagnosis", progress_stream)
     reused = sum(row["status"] == "reused" for row in rows.values())
-    print(f"{len(recordings)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
-          f"{worker_count(client)} workers", file=progress.stream, flush=True)
+    progress.say(f"{len(recordings)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
+                 f"{worker_count(client)} workers")
 
     pending = iter(todo)
     sent: dict = {}  # future -> (recording, sha256, when sent)
@@ -302,7 +303,7 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
                 data = recording.read_bytes()
             except OSError as error:
                 rows[recording] = _row(recording, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
-                progress.update("failed", recording.name, worked=False)
+                progress.step(recording.name, "failed")
                 continue
             future = client.submit(diagnose_bytes, recording.name, data, kind=kind, case=case_file,
                                    shown=str(recording), pure=False)
@@ -313,7 +314,8 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
     for _ in range(IN_FLIGHT_PER_WORKER * worker_count(client) + 1):
         send_next()
     try:
-        _gather(completed, sent, send_next, rows, progress, subject, out)
+        with progress:
+            _gather(completed, sent, send_next, rows, progress, subject, out)
     except interrupts.Interrupted as interruption:  # the reports finished so far are kept: a rerun resumes
         interruption.outputs_written = any(row["status"] == "diagnosed" for row in rows.values())
         raise

@@ -41,7 +41,7 @@ from bio2haptic.io import refuse_overwrite
 from tissue_models.infusion import InfusionParameters
 from kernel.validation import ParameterError
 
-from .cluster import Progress
+from ..progress import Progress
 
 MAX_POINTS = 10_000
 FLOW = "flow_rate_m3_s"
@@ -284,15 +284,17 @@ def run_sweep(case: Case, axes: list[Axis], out: str | Path, *, client, samples:
                              actuator=actuator, pure=False): index
                for index, row in enumerate(points.to_dict(orient="records"))}
     rows: dict[int, dict] = {}
-    for future in as_completed(futures):
-        index = futures[future]
-        try:
-            rows[index] = future.result()
-        except Exception as error:  # the worker died or could not run the task
-            rows[index] = {**points.iloc[index].to_dict(), "error": f"worker failed: {type(error).__name__}: {error}"}
-        future.release()
-        label = ", ".join(f"{name} {value:.4g}" for name, value in points.iloc[index].items())
-        progress.update("failed" if rows[index].get("error") else "done", label)
+    with progress:
+        for future in as_completed(futures):
+            index = futures[future]
+            try:
+                rows[index] = future.result()
+            except Exception as error:  # the worker died or could not run the task
+                rows[index] = {**points.iloc[index].to_dict(),
+                               "error": f"worker failed: {type(error).__name__}: {error}"}
+            future.release()
+            label = ", ".join(f"{name} {value:.4g}" for name, value in points.iloc[index].items())
+            progress.step(label, "failed" if rows[index].get("error") else "done")
     table = pd.DataFrame([rows[index] for index in range(total)])
     if "plateau_Nmm" not in table:
         raise RuntimeError(f"every point of the sweep failed; the first: {table['error'].iloc[0]}")

@@ -16,6 +16,7 @@ from bio2haptic import atomic
 from bio2haptic.io import refuse_overwrite
 from bio2haptic.tissue import case_infusion_parameters, case_parameters
 from bio2haptic.plots import check_figure_path
+from bio2haptic.progress import Progress
 from bio2haptic.provenance import provenance
 from tissue_models.infusion import DEFAULT_MECHANISMS as INFUSION_NOMINAL
 from tissue_models.needle import DEFAULT_MECHANISMS as NEEDLE_NOMINAL
@@ -52,8 +53,9 @@ def run_diagnosis(recording, *, case=None, kind=None, holdout=None, progress=Non
         ``infusion``, ``needle``, ``actuator`` or ``damper``: the kind's base model.
     holdout : path or pandas.DataFrame, optional
         A second recording (another input) to score the candidates on.
-    progress : callable, optional
-        Called with one line of text per step.
+    progress : Progress or callable, optional
+        A :class:`~bio2haptic.progress.Progress` (told how many steps to expect), or a
+        function called with one line of text as each step starts.
 
     Returns
     -------
@@ -68,6 +70,10 @@ def run_diagnosis(recording, *, case=None, kind=None, holdout=None, progress=Non
         raise ParameterError("give --case CASE or --kind infusion|needle|actuator|damper")
     recorded = _recording(recording, subject.kind)
     held_out = _recording(holdout, subject.kind) if holdout is not None else None
+    if isinstance(progress, Progress):  # the nominal refit, then one fit per candidate (more if some win)
+        tried = subject.base if nominal is None else nominal
+        progress.expect(1 + sum(mechanism not in tried for mechanism in subject.library))
+        progress = progress.begin
     return diagnose(subject, recorded, nominal_mechanisms=nominal, holdout=held_out, progress=progress)
 
 
