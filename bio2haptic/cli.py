@@ -347,6 +347,7 @@ def _identify(args: argparse.Namespace) -> None:
     from .actuator.plant import ActuatorModel
     from .control.hhc import load_hhc_parameters
     from .identify import identify_to_file
+    import numpy as np
 
     model = (ActuatorModel(load_actuator_parameters(args.actuator).values, pwm_frequency_Hz=args.pwm_hz)
              if args.model else None)
@@ -356,6 +357,10 @@ def _identify(args: argparse.Namespace) -> None:
     print(f"sweeps          {', '.join(f'{f:g} Hz' for f in summary.frequencies_Hz)} ({summary.origin})")
     print(f"backbone        {tables.torque_min_Nmm:.2f}-{tables.torque_max_Nmm:.2f} N mm, "
           f"{tables.backbone_torque_Nmm.size} breakpoints")
+    if summary.backbone_se_Nmm is not None and np.isfinite(summary.backbone_se_Nmm).any():
+        errors = summary.backbone_se_Nmm[np.isfinite(summary.backbone_se_Nmm)]
+        print(f"backbone error  standard error of the bin means {np.median(errors):.3g} N mm median, "
+              f"{errors.max():.3g} N mm largest (sensor noise about a line in each bin)")
     for rate, curve in zip(tables.rates_Nmm_s, tables.compensation_h):
         print(f"h_j at {rate:7.2f} N mm/s  max {curve.max():.4f}, mean {curve.mean():.4f} duty")
     print(f"wrote           {', '.join(str(path) for path in summary.files)}")
@@ -378,6 +383,7 @@ def _diagnose(args: argparse.Namespace) -> None:
     from . import io
     from .diagnose.engine import significant
     from .diagnose.report import diagnosis_provenance, run_diagnosis, write_outputs
+    from .diagnose.uncertainty import summary_line
     from .plots import check_figure_path
     from .progress import Progress
 
@@ -397,6 +403,9 @@ def _diagnose(args: argparse.Namespace) -> None:
               "input acts")
     for reason in d.misfit:
         print(f"misfit          {reason}")
+    for fit in ("baseline", "improved"):
+        for name, entry in d.uncertainty.get(fit, {}).get("params", {}).items():
+            print(f"{'nominal fit' if fit == 'baseline' else 'improved fit':<15} {summary_line(name, entry)}")
     if d.suggestion:
         print(f"suggestion      {d.suggestion}")
     for window in significant(d.mismatch)[:5]:

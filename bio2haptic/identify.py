@@ -21,6 +21,7 @@ from kernel.validation import ParameterError
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel
 from .control.tables import HHCTables, breakpoint_rate_Nmm_s
+from .diagnose.uncertainty import covariance
 from .progress import Progress
 
 BINS = 20  # duty bins over [0, 1] for the branch means (5 % of duty each)
@@ -36,10 +37,19 @@ class SweepBranches:
     alpha: np.ndarray  # bin centres
     rising_Nmm: np.ndarray
     falling_Nmm: np.ndarray
+    rising_se_Nmm: np.ndarray | None = None  # standard errors of the branch means (bin_mean_errors)
+    falling_se_Nmm: np.ndarray | None = None
 
     @property
     def backbone_Nmm(self) -> np.ndarray:
         return 0.5 * (self.rising_Nmm + self.falling_Nmm)
+
+    @property
+    def backbone_se_Nmm(self) -> np.ndarray | None:
+        """Standard error of the backbone per bin (the two branch means' errors, independent)."""
+        if self.rising_se_Nmm is None or self.falling_se_Nmm is None:
+            return None
+        return 0.5 * np.hypot(self.rising_se_Nmm, self.falling_se_Nmm)
 
     @property
     def span_Nmm(self) -> float:
@@ -97,7 +107,30 @@ def branches(t_s, alpha, torque_Nmm, *, skip_periods: float = 1.0) -> SweepBranc
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(counts > 0, sums / counts, np.nan)
 
-    return SweepBranches(frequency, 0.5 * (edges[1:] + edges[:-1]), mean_per_bin(rising), mean_per_bin(~rising))
+    return SweepBranches(frequency, 0.5 * (edges[1:] + edges[:-1]), mean_per_bin(rising), mean_per_bin(~rising),
+                         bin_mean_errors(index, a, T, rising), bin_mean_errors(index, a, T, ~rising))
+
+
+def bin_mean_errors(index, alpha, torque_Nmm, mask) -> np.ndarray:
+    """Standard error [N mm] of each duty bin's mean torque, NaN where a bin has under 3 samples.
+
+    Per bin, the least-squares line T = m + s·(α − ᾱ) about the bin's mean duty ᾱ: its
+    intercept m is the bin's mean torque, and its covariance σ²(JᵀJ)⁻¹ (σ² from the
+    residual about the line, so the torque's own rise across a bin is not counted as noise)
+    gives the error of m. Samples are taken as independent: with correlated sensor noise
+    the error is too small.
+    """
+    errors = np.full(BINS, np.nan)
+    for k in range(BINS):
+        inside = mask & (index == k)
+        if inside.sum() < 3:
+            continue
+        a = alpha[inside]
+        design = np.column_stack([np.ones(a.size), a - a.mean()])
+        coefficients, *_ = np.linalg.lstsq(design, torque_Nmm[inside], rcond=None)
+        cov, _, _ = covariance(design, torque_Nmm[inside] - design @ coefficients)
+        errors[k] = float(np.sqrt(cov[0, 0]))
+    return errors
 
 
 def identify_tables(sweeps: list[SweepBranches], *, torque_min_Nmm: float | None = None,
@@ -167,6 +200,7 @@ class IdentifyResult:
     frequencies_Hz: tuple[float, ...]
     origin: str
     files: tuple[Path, ...]
+    backbone_se_Nmm: np.ndarray | None = None  # per bin of the slowest sweep (SweepBranches.backbone_se_Nmm)
 
 
 def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = None, figure: Path | None = None,
@@ -196,4 +230,6 @@ def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = Non
         if figure:
             plots.identification_figure(staging.file(figure), sweeps, tables)
     files = (out, figure) if figure else (out,)
-    return IdentifyResult(tables, tuple(sweep.frequency_Hz for sweep in sweeps), origin, files)
+    slowest = min(sweeps, key=lambda sweep: sweep.frequency_Hz)
+    return IdentifyResult(tables, tuple(sweep.frequency_Hz for sweep in sweeps), origin, files,
+                          slowest.backbone_se_Nmm)

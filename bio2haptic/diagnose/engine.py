@@ -46,6 +46,7 @@ from .fit import Model, Problem, free_parameters, to_unit
 from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording, averaged
 from .results import Candidate, Window
+from .uncertainty import diagnosis_uncertainty
 
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
@@ -79,6 +80,7 @@ class Diagnosis:
     suggestion: str = ""
     recording: object = None  # the cleaned recording table (pandas), inputs included
     held_out: np.ndarray | None = None  # samples held out of the fits (None: a separate held-out recording)
+    uncertainty: dict = field(default_factory=dict)  # standard errors of the fits (uncertainty.diagnosis_uncertainty)
 
     def to_pandas(self):
         """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
@@ -433,7 +435,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, [*recording.warnings, *_at_bounds(subject, baseline)],
                           quality, misfit, suggestion, recording.table,
-                          None if problem.holdout is not None else problem.holdout_mask)
+                          None if problem.holdout is not None else problem.holdout_mask,
+                          diagnosis_uncertainty(problem, baseline, improved))
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 

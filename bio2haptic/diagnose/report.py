@@ -138,6 +138,7 @@ def report_dict(d: Diagnosis, provenance: dict | None = None) -> dict:
         "misfit": {"reasons": d.misfit, "suggestion": d.suggestion} if d.misfit else None,
         "candidates": candidates,
         "improved": None if d.improved is None else _model_entry(d.improved, nominal),
+        "standard_errors": d.uncertainty,  # per fit: sigma, dof and each parameter's error (uncertainty.py)
         "explanation": d.explanation,
         "warnings": d.warnings,
         "seconds": round(d.seconds, 2),

@@ -1,0 +1,127 @@
+"""Standard errors of fitted parameters against the closed form of linear regression."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bio2haptic.diagnose.fit import Model, Problem
+from bio2haptic.diagnose.subjects import Free
+from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line
+from kernel.validation import ParameterError
+
+
+class Polynomial:
+    """y = slope·x + curvature·x² (+ the sensor offset the fit profiles out): linear least squares."""
+
+    kind = "test"
+    free_mechanism = {}
+
+    def __init__(self, log_slope: bool = False):
+        self.free_nominal = (Free("slope_N_m", 0.1, 10.0, log=log_slope), Free("curvature_N_m2", -5.0, 5.0, log=False))
+
+    def prepare(self, recording):
+        return recording.table["x_m"].to_numpy()
+
+    def scans(self, prepared):
+        return {}
+
+    def predict(self, values, mechanisms, x):
+        return values["slope_N_m"] * x + values["curvature_N_m2"] * x**2
+
+
+def _recording(seed=3, n=400):
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 2.0, n)
+    y = 0.7 + 2.5 * x - 0.8 * x**2 + rng.normal(0.0, 0.3, n)
+    table = pd.DataFrame({"t_s": np.arange(n) * 1e-3, "x_m": x, "F_N": y})
+    return SimpleNamespace(table=table, measured="F_N", usable=np.ones(n, dtype=bool), warnings=[])
+
+
+def _ordinary_least_squares(problem):
+    """Closed form on the fitted samples: β = (XᵀX)⁻¹Xᵀy, cov = s² (XᵀX)⁻¹ with s² = rᵀr / (n − 3)."""
+    mask = problem.fit_mask
+    x = problem.recording.table["x_m"].to_numpy()[mask]
+    y = problem.measured[mask]
+    design = np.column_stack([np.ones_like(x), x, x**2])
+    beta, *_ = np.linalg.lstsq(design, y, rcond=None)
+    residual = y - design @ beta
+    s2 = residual @ residual / (x.size - 3)
+    return beta, s2 * np.linalg.inv(design.T @ design), np.sqrt(s2)
+
+
+def _fitted(problem, beta):
+    values = {"slope_N_m": float(beta[1]), "curvature_N_m2": float(beta[2])}
+    return Model(frozenset(), values, float(beta[0]), np.zeros(1), 0.0, 0.0, np.zeros(1), 0)
+
+
+def test_linear_parameters_match_the_closed_form_covariance():
+    problem = Problem(Polynomial(), _recording(), None)
+    beta, cov, s = _ordinary_least_squares(problem)
+    found = standard_errors(problem, _fitted(problem, beta))
+    assert found["dof"] == int(problem.fit_mask.sum()) - 3
+    assert found["sigma"] == pytest.approx(s, rel=1e-10)
+    slope, curvature = found["params"]["slope_N_m"], found["params"]["curvature_N_m2"]
+    assert slope["standard_error"] == pytest.approx(np.sqrt(cov[1, 1]), rel=1e-8)
+    assert curvature["standard_error"] == pytest.approx(np.sqrt(cov[2, 2]), rel=1e-8)
+    low, high = slope["interval_95"]
+    assert low == pytest.approx(beta[1] - Z95 * np.sqrt(cov[1, 1])) and high == pytest.approx(beta[1] + Z95 *
+                                                                                                 np.sqrt(cov[1, 1]))
+    assert not slope["at_bound"]
+
+
+def test_a_log_scaled_parameter_gets_the_delta_method_factor():
+    """On a log range, σ_ln = σ/value to first order: the factor is exp(σ/value)."""
+    problem = Problem(Polynomial(log_slope=True), _recording(), None)
+    beta, cov, _ = _ordinary_least_squares(problem)
+    slope = standard_errors(problem, _fitted(problem, beta))["params"]["slope_N_m"]
+    se_ln = np.sqrt(cov[1, 1]) / beta[1]
+    # central differences of exp() over 1 % of a ln(100) range: second-order error ~ 1e-4
+    assert slope["standard_error_ln"] == pytest.approx(se_ln, rel=1e-3)
+    assert slope["factor"] == pytest.approx(np.exp(se_ln), rel=1e-4)
+    low, high = slope["interval_95"]
+    assert low * high == pytest.approx(beta[1] ** 2) and high / beta[1] == pytest.approx(np.exp(Z95 * se_ln),
+                                                                                           rel=1e-3)
+    assert "×/÷" in summary_line("slope_N_m", slope)
+
+
+def test_covariance_of_a_design_that_does_not_fix_a_parameter_is_infinite_there():
+    x = np.linspace(0.0, 1.0, 50)
+    jacobian = np.column_stack([x, 2.0 * x, x**2])  # the first two columns move together
+    cov, _, dof = covariance(jacobian, np.sin(7 * x), profiled=1)
+    assert dof == 46
+    assert np.isinf(cov[0, 0]) and np.isinf(cov[1, 1]) and np.isfinite(cov[2, 2])
+    loose = physical(Free("a_m", 0.0, 1.0, log=False), 0.5, np.inf)
+    assert loose["interval_95"] is None and loose["standard_error"] is None and not loose["fixed"]
+    assert physical(Free("b_Pa", 1.0, 1e6), 3.0, 1e3)["factor"] is None  # exp() would overflow
+    assert "not fixed by this recording" in summary_line("a_m", loose)
+
+
+def test_too_few_samples_are_refused_in_one_line():
+    with pytest.raises(ParameterError, match="3 samples, 4 parameters"):
+        covariance(np.ones((3, 2)), np.zeros(3), profiled=2)
+
+
+def test_identify_bin_errors_are_the_regression_errors_of_each_bins_mean():
+    """Each bin's mean torque, an intercept of a line in duty: its error is s/√n with s about the line."""
+    from bio2haptic.identify import BINS, branches
+
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 30.0, 1e-3)
+    alpha = 0.5 - 0.5 * np.cos(2 * np.pi * 0.1 * t)
+    torque = 8.0 + 290.0 * alpha**1.3 + rng.normal(0.0, 0.4, t.size)  # N mm, sensor noise 0.4 N mm
+    sweep = branches(t, alpha, torque)
+    keep = t >= t[0] + 10.0  # the first period is skipped
+    a, T = alpha[keep], torque[keep]
+    rising = np.gradient(a, t[keep]) > 0
+    index = np.clip(np.digitize(a, np.linspace(0.0, 1.0, BINS + 1)) - 1, 0, BINS - 1)
+    inside = rising & (index == 7)
+    slope, intercept = np.polyfit(a[inside] - a[inside].mean(), T[inside], 1)
+    assert intercept == pytest.approx(sweep.rising_Nmm[7], rel=1e-12)
+    residual = T[inside] - (intercept + slope * (a[inside] - a[inside].mean()))
+    expected = np.sqrt(residual @ residual / (inside.sum() - 2) / inside.sum())
+    assert sweep.rising_se_Nmm[7] == pytest.approx(expected, rel=1e-10)
+    assert np.nanmedian(sweep.rising_se_Nmm * np.sqrt(np.bincount(index[rising], minlength=BINS))) == \
+        pytest.approx(0.4, rel=0.1)  # the noise put in, recovered
+    assert np.all(np.isfinite(sweep.backbone_se_Nmm))
