@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from kernel.signals import power_spectrum
 from kernel.validation import ParameterError, check_range
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
@@ -114,8 +115,7 @@ def feasibility_check(t_s, torque_Nmm, bandwidth_Hz: float, max_rate_Nmm_s: floa
     t, T = np.asarray(t_s, dtype=float), np.asarray(torque_Nmm, dtype=float)
     dt = t[1] - t[0]
     detrended = T - np.linspace(T[0], T[-1], T.size)
-    power = np.abs(np.fft.rfft(detrended)) ** 2
-    frequencies = np.fft.rfftfreq(T.size, dt)
+    frequencies, power = power_spectrum(detrended, 1.0 / dt)
     cumulative = np.cumsum(power[1:])
     f95 = float(frequencies[1:][np.searchsorted(cumulative, 0.95 * cumulative[-1])]) if cumulative[-1] > 0 else 0.0
     rate = float(np.max(np.abs(np.diff(T))) / dt)

@@ -1,6 +1,6 @@
 """Where a recording departs from its model: windows of the residual above its noise.
 
-The residual's noise is estimated robustly (median absolute deviation) and its
+The residual's noise is estimated robustly (median absolute deviation, scaled to a normal's σ) and its
 autocorrelation at lag 1 (ρ) is taken into account: the moving RMS over a window of
 ``w`` samples of AR(1) noise has a spread set by the *effective* number of independent
 samples, w·(1 − ρ)/(1 + ρ), so the threshold does not fire on slow but ordinary noise.
@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
+from kernel.signals import moving_sum, power_spectrum, robust_sigma
+
 from .results import Window
 
 FALSE_ALARM = 0.01  # chance that noise alone raises one window anywhere in the recording
@@ -27,7 +29,7 @@ def noise_model(residual: np.ndarray) -> tuple[float, float]:
     """Robust standard deviation and lag-1 autocorrelation of a residual (NaN ignored)."""
     r = residual[np.isfinite(residual)]
     centred = r - np.median(r)
-    sigma = 1.4826 * np.median(np.abs(centred))
+    sigma = robust_sigma(r)
     rho = float(np.corrcoef(centred[:-1], centred[1:])[0, 1]) if r.size > 3 and np.std(centred) > 0 else 0.0
     return float(sigma), float(np.clip(rho, 0.0, 0.99))
 
@@ -43,8 +45,8 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
     if sigma <= 0 or r.size < 2 * window:
         return []
     squared = np.where(np.isfinite(r), r, 0.0) ** 2
-    counts = np.convolve(np.isfinite(r).astype(float), np.ones(window), mode="same")
-    mean_square = np.convolve(squared, np.ones(window), mode="same") / np.maximum(counts, 1.0)
+    counts = moving_sum(np.isfinite(r), window)
+    mean_square = moving_sum(squared, window) / np.maximum(counts, 1.0)
     effective = max(window * (1.0 - rho) / (1.0 + rho), 1.0)
     # under noise alone the window's mean square is sigma²·chi²(n_eff)/n_eff; the level is
     # set for the whole recording (Bonferroni over its independent windows)
@@ -94,16 +96,16 @@ def periodic_line(t_s, residual) -> tuple[float, float, float]:
     keep = np.isfinite(r)
     t, r = t[keep], r[keep] - np.mean(r[keep])
     w = LINE_NEIGHBOURS
-    power = np.abs(np.fft.rfft(r)) ** 2
-    if power.size < 4 * w:
+    if r.size // 2 + 1 < 4 * w:  # too few ordinates for a local level
         return float("nan"), 1.0, 0.0
+    frequencies, power = power_spectrum(r, 1.0 / float(np.median(np.diff(t))))
     ordinates = np.arange(w, power.size - w)
-    window = np.convolve(power, np.ones(2 * w + 1), mode="same")
+    window = moving_sum(power, 2 * w + 1)
     neighbours = (window[ordinates] - power[ordinates]) / (2 * w)
     ratio = power[ordinates] / np.maximum(neighbours, 1e-300)
     best = int(np.argmax(ratio))
     p_value = float(min(1.0, ordinates.size * (1.0 + ratio[best] / (2 * w)) ** (-2 * w)))
     peak = ordinates[best]
-    frequency = peak / (r.size * float(np.median(np.diff(t))))
+    frequency = frequencies[peak]
     share = float(power[peak - 1: peak + 2].sum() / power[1:].sum())
     return float(frequency), p_value, share
