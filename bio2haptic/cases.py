@@ -60,6 +60,32 @@ SOURCE_DIR = Path(__file__).resolve().parents[1] / "cases"  # the library in a c
 
 @dataclass(frozen=True)
 class Case:
+    """A clinical-demo case: the tissue model, its inputs, the scaling to torque and the controller.
+
+    Read from a TOML file of the case library by :func:`load_case` (docs/rendering.md lists
+    the keys). Parameter values are SI; ``program`` steps are (duration [s], flow at start
+    [m³/s], flow at end [m³/s]); ``motion`` holds the needle's depth program [m, s].
+
+    Attributes
+    ----------
+    name, title, context : str
+        Identifier, one-line title and the clinical situation in words.
+    sources : tuple of str
+        Where the values come from.
+    kind : str
+        ``infusion``, ``needle`` or ``procedure`` (both signals in one rendering).
+    infusion_parameters, needle_parameters : str
+        Parameter-set names or files of the tissue models.
+    mechanisms, needle_mechanisms : tuple of str or None
+        Optional mechanisms switched on (None: the model's defaults).
+    overrides : dict
+        Parameter values replacing the set's, by name (SI units in the names).
+    scaling : dict
+        The mapping from tissue signal to torque (``mode``, ``gain``, ``range``).
+    controller : str
+        The controller on the knob (default ``hhc``).
+    """
+
     name: str
     title: str
     context: str

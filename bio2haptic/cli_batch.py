@@ -16,6 +16,13 @@ HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
 
 # -- diagnose-batch: every recording of a folder on Dask -------------------------------------
 def add_diagnose_batch(commands) -> None:
+    """Add the ``diagnose-batch`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     batch = commands.add_parser(
         "diagnose-batch", help="diagnose a folder (or glob) of recordings on Dask: one report each and one table",
         description="Diagnoses every recording on a Dask cluster (a local one sized to the machine, or an existing "
@@ -64,6 +71,13 @@ HANDLERS["diagnose-batch"] = _diagnose_batch
 
 # -- sweep: a case over a grid or a Latin hypercube of its parameters, on Dask ------------------
 def add_sweep(commands) -> None:
+    """Add the ``sweep`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     sweep = commands.add_parser(
         "sweep", help="evaluate a case over a grid (or Latin hypercube) of tissue parameters on Dask",
         description="Tissue signal, torque reference and perceptual checks at every point (with --render also the "

@@ -15,6 +15,13 @@ HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
 
 # -- example-data: recordings made by the models, for the README's commands -----------------------
 def add_example_data(commands) -> None:
+    """Add the ``example-data`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     examples = commands.add_parser(
         "example-data", help="write example recordings made by the models (sweeps, infusion, damper) into a folder",
         description="Small recordings made by the models with sensor noise, two of them with a mechanism the nominal "
@@ -37,6 +44,13 @@ HANDLERS["example-data"] = _example_data
 
 # -- mechanisms: every model's switchable physics, as its module declares it ---------------------
 def add_mechanisms(commands) -> None:
+    """Add the ``mechanisms`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     listing = commands.add_parser(
         "mechanisms", help="the switchable mechanisms of each model: nominal or optional, diagnosable, parameters",
         description="Read from the mechanisms each model module declares: what a case's mechanisms list, a "
@@ -69,6 +83,13 @@ HANDLERS["mechanisms"] = _mechanisms
 
 # -- console: the case library and the live rig in a browser page -------------------------------
 def add_console(commands) -> None:
+    """Add the ``console`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     console = commands.add_parser(
         "console", help="a web page for demos: the case library, a case, the live rig with STOP, recordings",
         description="Serves the console (Bokeh server) on loopback unless told otherwise; binding elsewhere prints "

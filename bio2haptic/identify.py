@@ -196,6 +196,22 @@ def model_sweeps(model: ActuatorModel, frequencies_Hz=PAPER_SWEEP_FREQUENCIES_HZ
 
 @dataclass(frozen=True)
 class IdentifyResult:
+    """What :func:`identify_to_file` identified and wrote.
+
+    Attributes
+    ----------
+    tables : HHCTables
+        Backbone, inverse look-up table and compensation curves.
+    frequencies_Hz : tuple of float
+        The sweeps' input frequencies [Hz].
+    origin : str
+        Where the sweeps came from (the model or the files).
+    files : tuple of Path
+        The tables' TOML and the figure, if asked for.
+    backbone_se_Nmm : numpy.ndarray or None
+        Standard error [N mm] of each bin mean of the slowest sweep's backbone.
+    """
+
     tables: HHCTables
     frequencies_Hz: tuple[float, ...]
     origin: str

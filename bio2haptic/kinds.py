@@ -17,6 +17,25 @@ from kernel.validation import ParameterError
 
 @dataclass(frozen=True)
 class Kind:
+    """One recording kind: its columns, its measured signal, its model and its diagnosis subject.
+
+    Attributes
+    ----------
+    name : str
+    required : tuple of str
+        Columns every recording of the kind has (unit-suffixed, e.g. ``t_s``).
+    alternatives : tuple of tuple of str
+        Groups of which at least one column must be present.
+    measured, measured_unit : str
+        The column a model predicts and its unit.
+    model : str
+        The module declaring the model's mechanisms.
+    subject : str
+        The class in :mod:`bio2haptic.diagnose.subjects`.
+    docs : str
+        The page whose mechanism table is the catalogue's.
+    """
+
     name: str
     required: tuple[str, ...]  # columns every recording of the kind has
     alternatives: tuple[tuple[str, ...], ...]  # of each group, at least one column

@@ -26,6 +26,23 @@ from kernel.validation import ParameterError
 
 
 def rmse(reference, torque, mask=None) -> float:
+    """Root-mean-square of torque − reference [N mm] (over ``mask`` when given).
+
+    Parameters
+    ----------
+    reference, torque : array_like
+        Sampled together [N mm].
+    mask : array_like of bool, optional
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ParameterError
+        When the mask selects no sample.
+    """
     error = np.asarray(torque, dtype=float) - np.asarray(reference, dtype=float)
     if mask is not None:
         error = error[np.asarray(mask, dtype=bool)]
@@ -36,6 +53,20 @@ def rmse(reference, torque, mask=None) -> float:
 
 @dataclass(frozen=True)
 class StepMetrics:
+    """Square-wave tracking metrics of Table III (definitions in the module docstring).
+
+    Attributes
+    ----------
+    rmse_Nmm, steady_state_rmse_Nmm : float
+        Trajectory RMSE and the RMSE over the second half of each plateau [N mm].
+    response_time_s : float
+        Mean time to cover 90 % of a step [s].
+    overshoot_Nmm, undershoot_Nmm : float
+        Mean over- and undershoot after rising and falling steps [N mm].
+    steps : int
+        Steps found in the reference.
+    """
+
     rmse_Nmm: float
     response_time_s: float
     overshoot_Nmm: float
@@ -75,5 +106,20 @@ def step_metrics(t_s, reference, torque, *, step_threshold_Nmm: float = 10.0) ->
 
 def event_window_rmse(t_s, reference, torque, event_s: float, *, before_s: float = 0.05,
                       after_s: float = 0.25) -> float:
+    """RMSE [N mm] in [event_s − before_s, event_s + after_s] (the puncture window of Table III).
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times [s].
+    reference, torque : array_like
+        [N mm].
+    event_s, before_s, after_s : float
+        The event's time and the window around it [s].
+
+    Returns
+    -------
+    float
+    """
     t = np.asarray(t_s, dtype=float)
     return rmse(reference, torque, (t >= event_s - before_s) & (t <= event_s + after_s))

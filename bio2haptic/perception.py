@@ -36,6 +36,20 @@ PASS, WARN, FAIL = "pass", "warn", "fail"
 
 @dataclass(frozen=True)
 class Thresholds:
+    """Perceptual thresholds of the checks (sources in the module docstring).
+
+    Attributes
+    ----------
+    torque_jnd, force_jnd : float
+        Just-noticeable differences as fractions [-] (12.7 %, 7 %).
+    wrist_weber, elbow_weber : float
+        Weber fractions [-].
+    shortest_feature_s : float
+        The shortest change a hand is taken to judge [s].
+    fidelity_pass_share, fidelity_warn_share : float
+        Shares of time within one JND for pass and warn [-].
+    """
+
     torque_jnd: float = 0.127  # Jandura & Srinivasan 1994
     force_jnd: float = 0.07  # Pang, Tan & Durlach 1991
     wrist_weber: float = 0.11  # Feyzabadi et al. 2013
@@ -52,6 +66,19 @@ class Thresholds:
 
 @dataclass(frozen=True)
 class Check:
+    """The outcome of one perceptual check.
+
+    Attributes
+    ----------
+    name : str
+    status : str
+        ``pass``, ``warn`` or ``fail``.
+    message : str
+        The numbers in words.
+    values : dict
+        The numbers (unit-suffixed keys).
+    """
+
     name: str
     status: str
     message: str
@@ -73,6 +100,23 @@ class Feature:
 
 
 def range_check(torque_Nmm, clipped_samples: int, low: float, high: float, clipped_max_Nmm: float = 0.0) -> Check:
+    """Is the reference inside the knob's range? Clipped samples: warn up to 1 %, fail above.
+
+    Parameters
+    ----------
+    torque_Nmm : array_like
+        The (clipped) reference [N mm].
+    clipped_samples : int
+        Samples the scaling clipped.
+    low, high : float
+        The range [N mm].
+    clipped_max_Nmm : float
+        The largest excess clipped away [N mm].
+
+    Returns
+    -------
+    Check
+    """
     share = clipped_samples / max(len(torque_Nmm), 1)
     status = PASS if clipped_samples == 0 else (WARN if share <= 0.01 else FAIL)
     excess = f", by up to {clipped_max_Nmm:.1f} N mm" if clipped_samples else ""
@@ -83,6 +127,19 @@ def range_check(torque_Nmm, clipped_samples: int, low: float, high: float, clipp
 
 
 def feature_check(feature: Feature, thresholds: Thresholds) -> Check:
+    """Is a salient change larger than one JND at its level, and long enough to be felt?
+
+    Parameters
+    ----------
+    feature : Feature
+        The change: levels before and after [N mm], its time and duration [s].
+    thresholds : Thresholds
+
+    Returns
+    -------
+    Check
+        fail under one JND, warn when shorter than ``shortest_feature_s``.
+    """
     level = max(min(feature.before_Nmm, feature.after_Nmm), 1e-9)
     relative = abs(feature.after_Nmm - feature.before_Nmm) / level
     jnds = relative / thresholds.torque_jnd
@@ -100,6 +157,21 @@ def feature_check(feature: Feature, thresholds: Thresholds) -> Check:
 
 
 def discriminability_check(names, plateaus_Nmm, thresholds: Thresholds) -> Check:
+    """Do neighbouring plateaus of a family differ by more than a torque JND?
+
+    Parameters
+    ----------
+    names : list of str
+        The cases.
+    plateaus_Nmm : list of float
+        Their plateau torques [N mm].
+    thresholds : Thresholds
+
+    Returns
+    -------
+    Check
+        pass when every step between neighbours (in order of level) exceeds one JND.
+    """
     order = np.argsort(plateaus_Nmm)
     levels = np.asarray(plateaus_Nmm, dtype=float)[order]
     ratios = np.diff(levels) / levels[:-1]
@@ -112,6 +184,22 @@ def discriminability_check(names, plateaus_Nmm, thresholds: Thresholds) -> Check
 
 
 def feasibility_check(t_s, torque_Nmm, bandwidth_Hz: float, max_rate_Nmm_s: float) -> Check:
+    """Can the loop follow the reference? Its 95 %-power frequency and fastest rate.
+
+    Parameters
+    ----------
+    t_s, torque_Nmm : array_like
+        The reference, evenly sampled [s, N mm].
+    bandwidth_Hz : float
+        The closed loop's bandwidth [Hz].
+    max_rate_Nmm_s : float
+        The fastest change the command slew limit allows [N mm/s].
+
+    Returns
+    -------
+    Check
+        warn when the frequency exceeds the bandwidth or the rate the slew limit.
+    """
     t, T = np.asarray(t_s, dtype=float), np.asarray(torque_Nmm, dtype=float)
     dt = t[1] - t[0]
     detrended = T - np.linspace(T[0], T[-1], T.size)
@@ -128,6 +216,20 @@ def feasibility_check(t_s, torque_Nmm, bandwidth_Hz: float, max_rate_Nmm_s: floa
 
 
 def fidelity_check(reference_Nmm, rendered_Nmm, thresholds: Thresholds) -> Check:
+    """How much of the time the rendered torque is within one JND of the reference.
+
+    Parameters
+    ----------
+    reference_Nmm, rendered_Nmm : array_like
+        Sampled together [N mm].
+    thresholds : Thresholds
+
+    Returns
+    -------
+    Check
+        pass at ``fidelity_pass_share`` or more, warn at ``fidelity_warn_share``, with the RMSE
+        in N mm and in JND units.
+    """
     reference = np.asarray(reference_Nmm, dtype=float)
     rendered = np.asarray(rendered_Nmm, dtype=float)
     band = thresholds.torque_jnd * np.abs(reference)
@@ -143,6 +245,16 @@ def fidelity_check(reference_Nmm, rendered_Nmm, thresholds: Thresholds) -> Check
 
 
 def overall(checks) -> str:
+    """The worst status of ``checks``: ``fail``, else ``warn``, else ``pass``.
+
+    Parameters
+    ----------
+    checks : iterable of Check
+
+    Returns
+    -------
+    str
+    """
     statuses = {check.status for check in checks}
     return FAIL if FAIL in statuses else (WARN if WARN in statuses else PASS)
 

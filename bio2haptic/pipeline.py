@@ -36,6 +36,27 @@ CLOSED_LOOP_COLUMNS = ("t_s", "T_ref_Nmm", "T_Nmm", "T_true_Nmm", "alpha", "curr
 
 @dataclass(frozen=True, eq=False)
 class Rendering:
+    """One case rendered on the knob: tissue signal, torque reference, closed loop, checks, report.
+
+    Made by :func:`render` (nothing written); :meth:`write` writes its four files,
+    :meth:`to_pandas` gives one table per 1 kHz sample, :meth:`plot` the figure.
+
+    Attributes
+    ----------
+    case : Case
+    tissue : TissueSignal
+        The model's pressure [Pa] or force [N] on model time.
+    reference : TorqueReference
+        The torque reference [N mm] at 1 kHz and its scaling.
+    closed_loop : pandas.DataFrame
+        The run on the actuator model (torques [N mm], duty, current [A], temperatures [°C]).
+    checks : list of Check
+    report : dict
+        What ``report.json`` holds, provenance included.
+    files : tuple of Path
+        The files written (empty until :meth:`write`).
+    """
+
     case: Case
     tissue: TissueSignal
     reference: TorqueReference

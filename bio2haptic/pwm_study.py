@@ -26,6 +26,21 @@ PAPER_CARRIERS_HZ = (16.0, 100.0, 1_000.0, 10_000.0, 20_000.0)
 
 @dataclass(frozen=True, eq=False)
 class Loop:
+    """The last cycle of a duty sweep at one PWM carrier, and its hysteresis metrics.
+
+    Attributes
+    ----------
+    pwm_frequency_Hz : float
+    alpha, torque_Nmm : numpy.ndarray
+        Duty [-] and torque [N mm] over the last cycle.
+    branch_gap_Nmm : float
+        Largest gap between the rising and falling branches [N mm].
+    area_Nmm : float
+        The loop's area in the duty-torque plane [N mm].
+    binned_gap_Nmm : float
+        The same gap from the binned branch means used by ``identify`` [N mm].
+    """
+
     pwm_frequency_Hz: float
     alpha: np.ndarray  # last cycle
     torque_Nmm: np.ndarray
@@ -50,6 +65,25 @@ def loop_metrics(alpha: np.ndarray, torque: np.ndarray) -> tuple[float, float]:
 
 def pwm_study(model: ActuatorModel, carriers_Hz=PAPER_CARRIERS_HZ, *, frequency_Hz: float = 1.0,
               cycles: int = 3, seed: int = 0) -> list[Loop]:
+    """The seed paper's PWM-frequency study (Fig. 4(a)) on the actuator model.
+
+    Parameters
+    ----------
+    model : ActuatorModel
+        Its parameters and mechanisms; the carrier is replaced by each of ``carriers_Hz``.
+    carriers_Hz : iterable of float
+        PWM carriers [Hz] (default the paper's, 16 Hz to 20 kHz).
+    frequency_Hz : float
+        The duty sweep's frequency [Hz].
+    cycles : int
+        Sweep cycles; the last one is measured.
+    seed : int
+        Seed of the sensor noise.
+
+    Returns
+    -------
+    list of Loop
+    """
     loops = []
     for carrier in carriers_Hz:
         plant = ActuatorModel(model.parameters, pwm_frequency_Hz=carrier, dt_s=model.dt_s,

@@ -49,6 +49,22 @@ TUNINGS = ("simc", "optimised")
 
 
 def square(low, high, plateau_s, cycles, dt_s=DT_S):
+    """A square-wave reference alternating ``low`` and ``high`` plateaus.
+
+    Parameters
+    ----------
+    low, high : float
+        Plateau torques [N mm].
+    plateau_s : float
+        Length of each plateau [s].
+    cycles : int
+    dt_s : float
+        Sample period [s].
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     samples = int(round(plateau_s / dt_s))
     return np.tile(np.concatenate([np.full(samples, low), np.full(samples, high)]), cycles)
 
@@ -150,16 +166,46 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
 
 
 def paper(metric: str, name: str) -> float:
+    """The seed paper's Table III value of ``metric`` for controller ``name`` (unit as in the metric's name)."""
     return PAPER[metric][CONTROLLERS.index(name)]
 
 
 def within(value: float, metric: str, name: str, tolerance: float = TOLERANCE) -> bool:
+    """Whether ``value`` lies within ``tolerance`` (relative) of the paper's Table III cell.
+
+    Parameters
+    ----------
+    value : float
+    metric, name : str
+        The row and the controller.
+    tolerance : float
+        Relative tolerance (default ±30 %).
+
+    Returns
+    -------
+    bool
+    """
     target = paper(metric, name)
     return bool(np.isfinite(value) and abs(value - target) <= tolerance * abs(target))
 
 
 @dataclass(frozen=True)
 class Score:
+    """How many Table III cells the model reproduces (within ±30 %), overall and by group.
+
+    Attributes
+    ----------
+    matched, total : int
+    calibration_matched, calibration_total : int
+        The cells the twin was calibrated on.
+    held_out_matched, held_out_total : int
+        The others.
+    sign_matches, sign_rows : int
+        Rows where "HHC better than PID" has the paper's sign.
+    response_times_within : int
+        Response-time cells within tolerance (of three).
+    """
+
     matched: int  # cells within +-30 %
     total: int
     calibration_matched: int
@@ -178,6 +224,17 @@ def hhc_vs_pid_sign_matches(cells: dict, metric: str) -> bool:
 
 
 def score(cells: dict) -> Score:
+    """Score a Table III of cells against the paper.
+
+    Parameters
+    ----------
+    cells : dict
+        ``(metric, controller) -> value``.
+
+    Returns
+    -------
+    Score
+    """
     keys = [key for key in cells if key[1] in CONTROLLERS]
     ok = {key: within(cells[key], *key) for key in keys}
     calibration = [key for key in keys if key in CALIBRATION]

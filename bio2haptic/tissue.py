@@ -30,6 +30,21 @@ DEFAULT_FORCE_GAIN = 100.0  # x (F·50 mm): 0.05 N of brain needle force -> 250 
 
 @dataclass(frozen=True, eq=False)
 class TissueSignal:
+    """A tissue model's output for a case, on model time.
+
+    Attributes
+    ----------
+    t_s : numpy.ndarray
+        Model time [s].
+    pressure_Pa, force_N : numpy.ndarray or None
+        Cannula-tip pressure [Pa] (infusion) and needle force [N] (needle); None when the
+        kind has no such signal.
+    phase : numpy.ndarray of str
+        Phase labels per sample.
+    events : dict
+        Event name -> model time [s].
+    """
+
     t_s: np.ndarray
     pressure_Pa: np.ndarray | None
     force_N: np.ndarray | None
@@ -136,6 +151,23 @@ def _needle_events(needle) -> dict:
 
 # -- reference and features --------------------------------------------------------------------
 def case_scaling(case: Case) -> Scaling:
+    """The scaling from a case's tissue signal to torque, from its ``[scaling]`` table.
+
+    Parameters
+    ----------
+    case : Case
+
+    Returns
+    -------
+    Scaling
+        Mode, signal (``force`` or ``pressure``), gain [N mm per kPa or per N] and the shared
+        signal range, if the case gives one.
+
+    Raises
+    ------
+    ParameterError
+        A procedure case with a mode other than ``physical``, or a malformed ``range``.
+    """
     mode = case.scaling.get("mode", "physical")
     if case.kind == "procedure" and mode != "physical":
         raise ParameterError(f"case {case.name!r}: a procedure renders force and pressure together, so its "
@@ -151,6 +183,18 @@ def case_scaling(case: Case) -> Scaling:
 
 
 def torque_reference(case: Case, tissue: TissueSignal) -> TorqueReference:
+    """The torque reference [N mm] of a case's tissue signal, with the case's scaling and playback.
+
+    Parameters
+    ----------
+    case : Case
+    tissue : TissueSignal
+
+    Returns
+    -------
+    TorqueReference
+        A procedure case maps force and pressure together, both with physical gains.
+    """
     scaling = case_scaling(case)
     if case.kind == "procedure":
         # physical gains for both signals: T = T_lo + g_p·p + |F|·50 mm·g_F

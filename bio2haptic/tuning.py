@@ -33,6 +33,17 @@ def training_reference(dt_s: float = 1e-3) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TuningResult:
+    """Gains tuned on the knob model and how well they track the training references.
+
+    Attributes
+    ----------
+    gains : PIDGains
+    training_rmse_Nmm, start_rmse_Nmm : float
+        Tracking RMSE on the training references with the tuned and with the starting gains [N mm].
+    evaluations : int
+        Closed-loop simulations used.
+    """
+
     gains: PIDGains
     training_rmse_Nmm: float
     start_rmse_Nmm: float

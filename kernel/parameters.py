@@ -46,6 +46,20 @@ class ParameterSet(Generic[T]):
 
 
 def check_keys(where: str, found: set[str], expected: set[str]) -> None:
+    """Refuse a table whose keys are not exactly ``expected``.
+
+    Parameters
+    ----------
+    where : str
+        The file and table named in the message, e.g. ``"brain.toml [meta]"``.
+    found, expected : set of str
+        The keys the table has and the keys it must have.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the unknown and the missing keys and the expected set.
+    """
     unknown = sorted(found - expected)
     missing = sorted(expected - found)
     if unknown or missing:
@@ -66,6 +80,19 @@ def table(data: dict, key: str, where: str) -> dict:
 
 
 def parse_meta(data: dict, where: str) -> ParameterMeta:
+    """The ``[meta]`` table of a parameter file (name, description, source), every key required.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document.
+    where : str
+        The file, for the messages.
+
+    Returns
+    -------
+    ParameterMeta
+    """
     meta = table(data, "meta", where)
     check_keys(f"{where} [meta]", set(meta), set(META_KEYS))
     return ParameterMeta(**{key: str(meta[key]) for key in META_KEYS})

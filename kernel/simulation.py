@@ -29,6 +29,14 @@ class SimulationResult:
 
 
 class Simulator(Protocol):
+    """What every model offers a diagnosis: one simulation of recorded inputs.
+
+    Attributes
+    ----------
+    kind : str
+        The recording kind it predicts (``infusion``, ``needle``, ``actuator``, ``damper``).
+    """
+
     kind: str
 
     def simulate(self, inputs, values: Mapping[str, float] | None = None,

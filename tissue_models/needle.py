@@ -516,6 +516,22 @@ def stick_times(moving: np.ndarray, dt_s: np.ndarray) -> np.ndarray:
 # -- the model ----------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class NeedleEvent:
+    """One event of a needle insertion, as the model found it.
+
+    Attributes
+    ----------
+    kind : str
+        ``contact``, ``puncture``, ``hold_start``, ``hold_end``, ``retraction_start`` or ``exit``.
+    t_s : float
+        When it happened [s].
+    z_m : float
+        The needle tip's depth then [m].
+    force_N : float
+        The axial force then [N].
+    layer : str
+        The tissue layer it belongs to (empty for events of the motion).
+    """
+
     kind: str  # contact | puncture | hold_start | hold_end | retraction_start | exit
     t_s: float
     z_m: float

@@ -53,6 +53,15 @@ PARAMETERS = Path(__file__).with_name("parameters") / "mr_damper.toml"
 
 @dataclass(frozen=True, kw_only=True)
 class DamperParameters:
+    """Parameters of the MR-damper model (a Bingham body with optional mechanisms), SI units.
+
+    Every field declares its range (``bounded``); see docs/actuator-model.md for the equations
+    and ``parameters/*.toml`` for the sources of the values. ``viscous_N_s_m`` [N s/m],
+    ``yield_force_N`` and ``yield_force_per_command_N`` [N, N per V or A] set the Bingham force
+    F = c0·v + (F0 + k·u)·tanh(v/v_s); the others belong to the library mechanisms
+    (pre-yield hysteresis, field lag, magnetic saturation, shear thinning, sensor delay).
+    """
+
     viscous_N_s_m: float = bounded("viscous coefficient c0", "N s/m", 0.0, 1e6, low_inclusive=True)
     # at zero command: residual field and seal friction
     yield_force_N: float = bounded("yield force F0", "N", 0.0, 1e5, low_inclusive=True)
@@ -74,6 +83,18 @@ class DamperParameters:
 
 
 def load_damper_parameters(path: str | Path = PARAMETERS) -> ParameterSet[DamperParameters]:
+    """Load an MR-damper parameter file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML file with ``[meta]`` and ``[parameters]`` (default: the built-in set).
+
+    Returns
+    -------
+    ParameterSet[DamperParameters]
+        The values, checked against their ranges, with the file's metadata.
+    """
     return load_parameter_file(path, DamperParameters)
 
 

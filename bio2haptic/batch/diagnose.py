@@ -51,6 +51,18 @@ IN_FLIGHT_PER_WORKER = 2  # recordings sent ahead of the workers, so memory stay
 
 @dataclass(frozen=True)
 class BatchResult:
+    """What a batch diagnosis produced.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per recording (``TABLE_COLUMNS``): status, verdict, error, timings, report path.
+    files : tuple of Path
+        ``diagnoses.parquet`` and ``diagnoses.csv``.
+    diagnosed, reused, failed : int
+        Recordings diagnosed in this run, whose earlier report was still valid, that failed.
+    """
+
     table: pd.DataFrame
     files: tuple[Path, ...]  # the two tables
     diagnosed: int
@@ -87,6 +99,19 @@ def find_recordings(source: str | Path, exclude: Path | None = None) -> list[Pat
 
 
 def report_path(out: Path, recording: Path) -> Path:
+    """Where the report of ``recording`` goes: ``OUT/reports/STEM.json``.
+
+    Parameters
+    ----------
+    out : Path
+        The batch's output folder.
+    recording : Path
+        The recording file.
+
+    Returns
+    -------
+    Path
+    """
     return Path(out) / REPORTS / f"{recording.stem}.json"
 
 

@@ -74,6 +74,20 @@ NOISE_FLOOR = {"infusion": 8.0, "needle": 0.002, "actuator": 0.8, "damper": 15.0
 
 @dataclass(frozen=True)
 class BlindCase:
+    """One synthetic recording of the blind benchmark: its kind, the truth hidden in it, noise and seed.
+
+    Attributes
+    ----------
+    kind : str
+        The recording kind.
+    label : tuple of str
+        The hidden mechanisms; ``()`` for a null case, ``("outside",)`` for an effect outside the library.
+    snr : float or None
+        Signal-to-noise ratio of the added sensor noise (None: the kind's default).
+    seed : int
+        Seed of the generator.
+    """
+
     kind: str
     label: tuple  # hidden mechanisms, () for a null case, ("outside",) for an effect outside the library
     snr: float | None
@@ -385,6 +399,19 @@ def _nominal(case: BlindCase):
 
 
 def run_case(case: BlindCase) -> dict:
+    """Generate one blind case, diagnose it and score the verdict.
+
+    Parameters
+    ----------
+    case : BlindCase
+
+    Returns
+    -------
+    dict
+        ``kind``, ``answer`` (the truth), ``verdict``, ``snr``, ``correct``, ``iou`` (overlap of
+        the top mismatch window with the true one, for local mechanisms), ``holdout_ratio``
+        (improved over nominal held-out RMSE), ``seconds`` and ``seed``.
+    """
     recording, holdout, window = generate(case)
     subject = subject_for(case.kind)
     d = diagnose(subject, recording, nominal_mechanisms=_nominal(case), holdout=holdout)
@@ -428,6 +455,18 @@ def score(results: list[dict]) -> dict:
 
 
 def confusion(results: list[dict]) -> pd.DataFrame:
+    """Truth against verdict counts of blind-benchmark results.
+
+    Parameters
+    ----------
+    results : list of dict
+        As returned by :func:`run_case`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Rows the true answers, columns the verdicts, cells the counts.
+    """
     table = pd.crosstab(pd.Series([r["answer"] for r in results], name="truth"),
                         pd.Series([r["verdict"] for r in results], name="verdict"))
     return table

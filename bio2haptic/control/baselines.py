@@ -42,6 +42,19 @@ class PIDGains:
 
 
 def initial_state(p: HHCParameters) -> list[float]:
+    """The PID / FF-PI state at rest: filtered reference and torque at the knob's minimum.
+
+    Parameters
+    ----------
+    p : HHCParameters
+        Table II (its ``torque_min_Nmm`` [N mm] and ``alpha_min`` [-]).
+
+    Returns
+    -------
+    list of float
+        In the order of ``STATE``: reference and measured filter [N mm], previous error [N mm],
+        previous duty [-], integral [N mm], derivative [N mm].
+    """
     return [p.torque_min_Nmm, p.torque_min_Nmm, 0.0, p.alpha_min, 0.0, 0.0]
 
 
@@ -79,5 +92,17 @@ def pid_step(state, inputs, p: HHCParameters, gains: PIDGains, tables: HHCTables
 
 
 def check_tables_needed(name: str, tables: HHCTables | None) -> None:
+    """Refuse a controller that needs identified HHC tables when none are given.
+
+    Parameters
+    ----------
+    name : str
+        The controller's name in the registry.
+    tables : HHCTables or None
+
+    Raises
+    ------
+    ParameterError
+    """
     if CONTROLLERS[name].needs_tables and tables is None:
         raise ParameterError(f"controller {name!r} needs identified HHC tables (bio2haptic identify)")

@@ -26,6 +26,21 @@ FILES = ("hhc_core.c", "hhc.h", "hhc.c", "example_main.c")
 
 
 def core_function(parameters: HHCParameters, tables: HHCTables) -> ca.Function:
+    """The HHC step as a CasADi function, for C code generation.
+
+    Parameters
+    ----------
+    parameters : HHCParameters
+        Table II, baked into the function.
+    tables : HHCTables
+        The identified look-up tables, baked in.
+
+    Returns
+    -------
+    casadi.Function
+        ``(state, [T_ref_Nmm, T_measured_Nmm]) -> (new state, outputs)`` in the order of
+        ``hhc.STATE`` and ``hhc.OUTPUTS``.
+    """
     state, inputs = ca.SX.sym("state", len(STATE)), ca.SX.sym("inputs", 2)
     new_state, outputs = hhc_step(ca.vertsplit(state), ca.vertsplit(inputs), parameters, tables, CasadiMath)
     return ca.Function(CORE, [state, inputs], [ca.vertcat(*new_state), ca.vertcat(*outputs)])

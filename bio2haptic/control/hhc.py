@@ -73,6 +73,17 @@ class HHCParameters:
 
 
 def load_hhc_parameters(name_or_path: str | Path = "hhc_table2") -> ParameterSet[HHCParameters]:
+    """Load an HHC parameter set (the seed paper's Table II by default).
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A set name from ``control/parameters/`` or a TOML file.
+
+    Returns
+    -------
+    ParameterSet[HHCParameters]
+    """
     return CONTROLLER_SETS.load(name_or_path, HHCParameters)
 
 

@@ -11,6 +11,20 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class ControllerEntry:
+    """One controller the knob can run.
+
+    Attributes
+    ----------
+    name, title : str
+        Identifier (``hhc``, ``pid``, ``ffpi``) and display name.
+    needs_tables : bool
+        Whether it uses the identified HHC tables (inverse backbone and branch compensation).
+    tuned : bool
+        Whether its PID gains are tuned on the knob model (bio2haptic/tuning.py).
+    source : str
+        Where its structure comes from.
+    """
+
     name: str
     title: str
     needs_tables: bool  # uses the identified HHC tables (inverse backbone and branch compensation)

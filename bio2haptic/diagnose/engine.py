@@ -62,6 +62,29 @@ BOUND_UNITS = 0.01  # a refitted parameter this close to an end of its (log) ran
 
 @dataclass(frozen=True, eq=False)
 class Diagnosis:
+    """The result of :func:`diagnose`: the verdict, where and why, and the fitted models.
+
+    Attributes
+    ----------
+    kind, verdict : str
+        The recording kind; the accepted mechanism(s) joined by ``+``, ``none``,
+        ``unexplained`` or ``nominal_misfit``.
+    baseline, improved : Model
+        The refitted nominal model; the accepted model (or None).
+    candidates : list of Candidate
+        Every mechanism (and pair) tried, with its evidence [nats] and whether accepted.
+    mismatch, remaining : list of Window
+        Windows where the nominal model's (the final model's) residual stands out of its noise.
+    explanation : str
+        The plain-language summary.
+    t_s, measured, phase : numpy.ndarray
+        Time [s], the measured signal (unit of the kind: Pa, N, N mm) and phase labels.
+    seconds : float
+        Wall time [s].
+    uncertainty : dict
+        Standard errors of the fits (see :mod:`bio2haptic.diagnose.uncertainty`).
+    """
+
     kind: str
     verdict: str
     baseline: Model
@@ -159,6 +182,16 @@ def above_noise(model: Model) -> bool:
 
 
 def significant(windows) -> list:
+    """The windows that carry at least ``MIN_SHARE`` of the squared error.
+
+    Parameters
+    ----------
+    windows : list of Window
+
+    Returns
+    -------
+    list of Window
+    """
     return [window for window in windows if window.share_of_error >= MIN_SHARE]
 
 
@@ -441,6 +474,23 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
 
 
 def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
+    """The plain-language explanation of a diagnosis.
+
+    Parameters
+    ----------
+    d : Diagnosis
+        The diagnosis (its explanation still empty).
+    subject : Subject
+        The diagnosis subject, for the names of the fitted parameters.
+    nominal : frozenset of str
+        The nominal mechanisms.
+    unit_column : str
+        The measured column (``p_Pa``, ``F_N``, ``T_Nmm``), whose suffix gives the unit.
+
+    Returns
+    -------
+    str
+    """
     unit = unit_column.split("_", 1)[1].replace("Nmm", "N mm")
     parts = [f"The refitted nominal model ({', '.join(sorted(nominal)) or 'base formulation'}) leaves an RMSE of "
              f"{d.baseline.rmse_fit:.4g} {unit} on the fitted data and {d.baseline.rmse_holdout:.4g} {unit} on held-out "

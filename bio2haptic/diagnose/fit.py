@@ -33,6 +33,25 @@ DISTINCT_COST = 0.02  # costs closer than this (relative) are one basin: the mec
 
 @dataclass
 class Model:
+    """A fit of a set of mechanisms to a recording.
+
+    Attributes
+    ----------
+    mechanisms : frozenset of str
+    values : dict
+        Fitted values of the free parameters (SI units as named).
+    offset, gain : float
+        The sensor's offset (unit of the recording) and gain [-], profiled out in closed form.
+    prediction : numpy.ndarray
+        The model on the recording, gain and offset included.
+    rmse_fit, rmse_holdout : float
+        RMSE on the fitted and on the held-out samples (unit of the recording).
+    holdout_residual : numpy.ndarray
+        The residual on the held-out samples.
+    evaluations : int
+        Simulations the fit used.
+    """
+
     mechanisms: frozenset
     values: dict  # fitted values of the free parameters
     offset: float
@@ -47,6 +66,19 @@ class Model:
 
 
 def free_parameters(subject, mechanisms):
+    """The parameters a fit of ``mechanisms`` moves: the nominal ones, then each mechanism's.
+
+    Parameters
+    ----------
+    subject : Subject
+        Its ``free_nominal`` and ``free_mechanism`` declarations.
+    mechanisms : iterable of str
+
+    Returns
+    -------
+    list of Free
+        One per name (a mechanism's declaration replaces a nominal one of the same name).
+    """
     free = {item.name: item for item in subject.free_nominal}
     for name in sorted(mechanisms):
         for item in subject.free_mechanism.get(name, ()):
@@ -67,6 +99,20 @@ def to_unit(item, value):
 
 
 def from_unit(item, x):
+    """A parameter's value at place ``x`` of its range (inverse of :func:`to_unit`).
+
+    Parameters
+    ----------
+    item : Free
+        The parameter: its range and whether it is log-scaled or may vanish.
+    x : float
+        The place in [0, 1]; at or below ``VANISH_UNITS`` a vanishing parameter is 0.
+
+    Returns
+    -------
+    float
+        The value in the parameter's own unit.
+    """
     if getattr(item, "vanish", False) and x <= VANISH_UNITS:
         return 0.0
     if item.log:

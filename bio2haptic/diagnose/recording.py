@@ -45,6 +45,24 @@ UNIT_HINTS = {
 
 @dataclass(frozen=True, eq=False)
 class Recording:
+    """A checked recording of one kind, ready for a diagnosis.
+
+    Attributes
+    ----------
+    kind : str
+    table : pandas.DataFrame
+        The cleaned table (unit-suffixed columns; rows with missing values dropped).
+    path : Path or None
+        The file it was read from.
+    usable : numpy.ndarray of bool
+        Per row: False where a sensor was saturated.
+    excluded : list of tuple
+        Stretches left out: (t_start_s, t_end_s, reason).
+    warnings : list of str
+    block_samples : int
+        Recorded samples averaged into each row (see :func:`averaged`).
+    """
+
     kind: str
     table: pd.DataFrame  # cleaned: rows with missing values dropped
     path: Path | None
@@ -59,6 +77,22 @@ class Recording:
 
 
 def infer_kind(columns) -> str:
+    """The recording kind whose columns a table has.
+
+    Parameters
+    ----------
+    columns : iterable of str
+
+    Returns
+    -------
+    str
+        The first kind of :data:`bio2haptic.kinds.KINDS` whose required columns are present.
+
+    Raises
+    ------
+    ParameterError
+        When no kind fits, naming each kind's columns.
+    """
     matches = [kind.name for kind in KINDS.values()
                if set(kind.required) <= set(columns) and all(set(group) & set(columns) for group in kind.alternatives)]
     if not matches:
@@ -129,6 +163,18 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
 
 
 def read_recording(path: str | Path, kind: str | None = None) -> Recording:
+    """Read and check a recording file (CSV, TDMS or Parquet).
+
+    Parameters
+    ----------
+    path : str or Path
+    kind : str, optional
+        The expected kind; inferred from the columns when None.
+
+    Returns
+    -------
+    Recording
+    """
     path = Path(path)
     return check_recording(read_table(path, "recording"), kind, path)
 

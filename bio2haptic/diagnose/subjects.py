@@ -119,6 +119,18 @@ def _tertiles(signal, names=("low", "mid", "high")):
 
 # -- infusion ---------------------------------------------------------------------------
 class InfusionSubject(Subject):
+    """The infusion model as a diagnosis subject: cannula-tip pressure p(t) [Pa] from the pump's flow.
+
+    The base formulation is linear Darcy flow into a rigid cavity; permeability [m²] and
+    Young's modulus [Pa] are refitted, the library mechanisms come from the infusion model's
+    catalogue.
+
+    Parameters
+    ----------
+    parameters : InfusionParameters, optional
+        The tissue values the fit starts from (default: ``brain_white_matter``).
+    """
+
     kind = "infusion"  # base formulation: linear Darcy, rigid cavity
     free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5))
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
@@ -346,6 +358,18 @@ ANGLE_HARMONICS = 12  # of the rotor angle, for the black-box test (cogging has 
 
 
 class ActuatorSubject(Subject):
+    """The knob's actuator model as a diagnosis subject: torque T(t) [N mm] from duty or current.
+
+    The base formulation is the coil's R-L circuit, the fluid's lag and the sensor's bandwidth;
+    yield stress [Pa], seal torque [N mm] and the yield-stress exponent are refitted. Recordings
+    longer than ``max_samples`` are averaged in blocks first.
+
+    Parameters
+    ----------
+    parameters : ActuatorParameters, optional
+        The values the fit starts from (default: ``mrf_knob``).
+    """
+
     kind = "actuator"  # base formulation: coil R-L, fluid lag, sensor bandwidth
     free_nominal = (Free("yield_stress_at_reference_Pa", 300.0, 3e4), Free("seal_torque_Nmm", 0.5, 50.0),
                     Free("yield_stress_exponent", 1.0, 3.0, log=False))
@@ -425,6 +449,17 @@ class ActuatorSubject(Subject):
 
 # -- linear MR damper -------------------------------------------------------------------
 class DamperSubject(Subject):
+    """The MR-damper model as a diagnosis subject: force F(t) [N] from the motion and the command.
+
+    The base formulation is a Bingham body; viscous coefficient [N s/m], yield force [N],
+    yield force per command [N per V or A] and smoothing speed [m/s] are refitted.
+
+    Parameters
+    ----------
+    parameters : DamperParameters, optional
+        The values the fit starts from (default: the built-in set).
+    """
+
     kind = "damper"
     free_nominal = (Free("viscous_N_s_m", 1.0, 1e5), Free("yield_force_N", 0.0, 1e4, log=False),
                     Free("yield_force_per_command_N", 1.0, 1e5), Free("smoothing_speed_m_s", 1e-4, 0.1))

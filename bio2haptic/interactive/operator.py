@@ -68,6 +68,23 @@ class Hand:
 
 @dataclass(frozen=True)
 class Intent:
+    """What the virtual operator means to do with the knob.
+
+    Attributes
+    ----------
+    kind : str
+        ``depth`` or ``plunger`` (follow a program of the needle depth or the plunger's
+        travel) or ``torque`` (push, hold, retract by torque).
+    program : tuple of (float, float)
+        Ramps (duration [s], end position [m]) for a ``depth`` or ``plunger`` intent.
+    push_Nmm : float
+        The torque the hand pushes with [N mm].
+    stop_depth_m, retract_to_m : float
+        Where it stops pushing and where it retracts to [m].
+    hold_s, duration_s : float
+        How long it holds and how long the session lasts [s].
+    """
+
     kind: str
     program: tuple[tuple[float, float], ...] = ()  # depth or plunger: (duration_s, z_end_m) ramps
     push_Nmm: float = 0.0
@@ -79,6 +96,19 @@ class Intent:
 
 @dataclass(frozen=True)
 class Operator:
+    """A virtual operator: the hand's impedance and its intent, with their sources.
+
+    Attributes
+    ----------
+    hand : Hand
+        The hand's rotational stiffness, damping and inertia, reaction time and the knob's inertia.
+    intent : Intent
+    sources : dict
+        Where the values come from.
+    path : Path or None
+        The operator file.
+    """
+
     hand: Hand
     intent: Intent
     sources: dict

@@ -52,6 +52,21 @@ INTENT_OF_MODE = {"needle": "depth", "syringe": "plunger"}  # the program intent
 
 @dataclass(frozen=True, eq=False)
 class Play:
+    """The result of :func:`play_case`.
+
+    Attributes
+    ----------
+    case : Case
+    operator : Operator
+    table : pandas.DataFrame
+        One row per 1 ms control period: knob angle [rad], depth or plunger [m], tissue force
+        [N] or pressure [Pa], torques [N mm] and more (``play.csv``).
+    report : dict
+        Passivity, perceptual checks and timing (``report.json``).
+    files : tuple of Path
+        The files written.
+    """
+
     case: Case
     operator: Operator
     table: pd.DataFrame  # one row per control period: COLUMNS[mode] and more

@@ -235,4 +235,15 @@ class InteractiveNeedle:
 
 
 def phase_names(codes) -> np.ndarray:
+    """Needle phase names of phase codes (as the step outputs them).
+
+    Parameters
+    ----------
+    codes : array_like of float
+        Phase codes 0, 1, ... (rounded).
+
+    Returns
+    -------
+    numpy.ndarray of str
+    """
     return np.array(PHASES, dtype=object)[np.rint(np.asarray(codes)).astype(int)]

@@ -167,5 +167,15 @@ def reference_loop(interactive, plant, operator: Operator, t_s: np.ndarray, nois
 
 
 def mode_names(codes) -> np.ndarray:
+    """Operator mode names of mode codes (-1 for a program, then the torque intents).
+
+    Parameters
+    ----------
+    codes : array_like of float
+
+    Returns
+    -------
+    numpy.ndarray of str
+    """
     names = np.array(("program", *MODES), dtype=object)
     return names[np.rint(np.asarray(codes)).astype(int) + 1]
