@@ -45,9 +45,10 @@ def add_diagnose_batch(commands) -> None:
 
 
 def _diagnose_batch(args: argparse.Namespace) -> int:
-    from .batch.cluster import check_workers, dask_client
+    from .batch.cluster import check_workers, dask_client, require_dask
     from .batch.diagnose import check_subject, diagnose_batch, find_recordings
 
+    require_dask("diagnose-batch")
     check_workers(args.workers)
     check_subject(args.kind, args.case)  # bad input is refused before a cluster starts
     find_recordings(args.recordings, exclude=args.out)
@@ -104,9 +105,10 @@ def add_sweep(commands) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> None:
-    from .batch.cluster import check_workers, dask_client
+    from .batch.cluster import check_workers, dask_client, require_dask
     from .batch.sweep import check_axes, check_ends, parse_vary, run_sweep
 
+    require_dask("sweep")
     if args.seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
     case = load_case(args.case)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import mpmath
 import numpy as np
 from scipy.special import erfcx
 
@@ -50,6 +49,10 @@ def compliant_cavity_pressure_Pa(t_s, flow_m3_s, viscosity_Pa_s, permeability_m2
     p̄(a, s) = (Q/(4πa²))·a / ( s·[ (κ0/μ)(1 + a√(s/c)) + s·a²/(4G) ] ),
     inverted with Talbot's method (mpmath, 30 significant digits).
     """
+    try:
+        import mpmath  # a verification dependency only: the test extra has it
+    except ModuleNotFoundError:
+        raise ModuleNotFoundError("compliant_cavity_pressure_Pa needs mpmath: pip install 'bio2haptic[test]'") from None
     a, mobility = cavity_radius_m, permeability_m2 / viscosity_Pa_s
     c = mobility * aggregate_modulus_Pa
     flux = flow_m3_s / (4.0 * math.pi * a**2)

@@ -23,6 +23,15 @@ CONNECT_TIMEOUT_S = 10.0
 WORKER_MEMORY = "2GiB"
 
 
+def require_dask(command: str) -> None:
+    """Refuse a batch command in one line when Dask is not installed (it is the ``batch`` extra)."""
+    try:
+        import dask.distributed  # noqa: F401  (the batch commands load it next anyway)
+    except ModuleNotFoundError:
+        raise ParameterError(f"{command} runs on Dask, which is not installed: pip install 'bio2haptic[batch]'") \
+            from None
+
+
 def default_workers() -> int:
     """One worker per core this process may use."""
     try:
