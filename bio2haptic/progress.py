@@ -96,6 +96,13 @@ class Progress:
         if self.mode == "lines":
             self._line(f"{outcome}: {message}" if outcome else message, counts)
 
+    def advance_to(self, done: int, message: str = "") -> None:
+        """Set the count of finished steps (samples of a stream, say) and what is going on."""
+        self.bar.set_postfix_str(message, refresh=False)
+        self.bar.update(done - self.bar.n)
+        if self.mode == "lines":
+            self._line(message, "")
+
     def begin(self, message: str) -> None:
         """A step starts (``message`` says which): the one before it is finished."""
         if self._begun:

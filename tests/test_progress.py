@@ -116,3 +116,15 @@ def test_on_a_terminal_a_bar_with_the_count_unless_quiet(tmp_path):
     shown = _on_a_terminal(["identify", "--model", "--out", "a.toml"], tmp_path)
     assert "sweep" in shown and "/3" in shown
     assert _on_a_terminal(["identify", "--model", "--out", "b.toml", "--quiet"], tmp_path) == ""
+
+
+def test_a_stream_sets_its_count(monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")
+    stream = io.StringIO()
+    with Progress(12601, "streaming", stream) as shown:
+        shown.advance_to(500, "0.50 / 12.60 s")
+        shown.advance_to(1010, "1.01 / 12.60 s")
+    lines = stream.getvalue().splitlines()
+    assert [line.split(" (")[0] for line in lines] == ["streaming 500/12601 0.50 / 12.60 s ",
+                                                       "streaming 1010/12601 1.01 / 12.60 s "]
+    assert shown.bar.n == 1010

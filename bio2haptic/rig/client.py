@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import socket
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from kernel.validation import ParameterError
 
+from ..progress import Progress
 from . import protocol as p
 from .host import HostSession, StreamResult
 
@@ -167,6 +167,7 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
 
     stopped_by_user = False
     started = last_report = time.perf_counter()
+    shown = Progress(session.total, "streaming") if progress else None
     try:
         while not session.done:
             if stop_event is not None and stop_event.is_set():
@@ -180,12 +181,12 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
             except (socket.timeout, ConnectionRefusedError):
                 continue
             send(session.receive(datagram, time.perf_counter() - started))
-            if progress and time.perf_counter() - last_report > 0.5:
+            if shown is not None and time.perf_counter() - last_report > 0.5:
                 last_report = time.perf_counter()
                 dropped = sum(session.status.dropped) if session.status else 0
-                print(f"\rstreaming {session.received * period_s:7.2f} / {session.total * period_s:.2f} s   "
-                      f"RMSE {session.result().rmse_Nmm:6.2f} N mm   rig dropped {dropped} packets",
-                      end="", file=sys.stderr, flush=True)
+                shown.advance_to(session.received, f"{session.received * period_s:.2f} / "
+                                 f"{session.total * period_s:.2f} s, RMSE {session.result().rmse_Nmm:.2f} N mm, "
+                                 f"rig dropped {dropped} packets")
     except KeyboardInterrupt:
         stopped_by_user = True
     finally:
@@ -195,8 +196,8 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
             pass
         recorder.close()
         link.close()
-        if progress and session.received:
-            print(file=sys.stderr)
+        if shown is not None:
+            shown.close(finished=False)
     if session.phase == "failed":
         if not session.received:
             Path(record).unlink(missing_ok=True)
