@@ -435,7 +435,7 @@ COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "
 
 
 # Commands whose long work shows progress on a terminal; --quiet turns it off.
-PROGRESS_COMMANDS = ("render", "identify", "diagnose", "diagnose-batch", "sweep")
+PROGRESS_COMMANDS = ("render", "identify", "diagnose", "diagnose-batch", "sweep", "pwm-study")
 
 
 def _run(args: argparse.Namespace) -> int:

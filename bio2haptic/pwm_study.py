@@ -20,6 +20,7 @@ import pandas as pd
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel
 from .identify import branches
+from .progress import Progress
 
 PAPER_CARRIERS_HZ = (16.0, 100.0, 1_000.0, 10_000.0, 20_000.0)
 
@@ -84,18 +85,20 @@ def pwm_study(model: ActuatorModel, carriers_Hz=PAPER_CARRIERS_HZ, *, frequency_
     -------
     list of Loop
     """
-    loops = []
-    for carrier in carriers_Hz:
-        plant = ActuatorModel(model.parameters, pwm_frequency_Hz=carrier, dt_s=model.dt_s,
-                              mechanisms=model.mechanisms)
-        t = np.arange(0.0, cycles / frequency_Hz, plant.dt_s)
-        alpha = 0.5 - 0.5 * np.cos(2 * np.pi * frequency_Hz * t)
-        torque = plant.simulate(alpha, seed=seed).T_Nmm
-        last = t >= (cycles - 1) / frequency_Hz
-        gap, area = loop_metrics(alpha[last], torque[last])
-        binned = branches(t, alpha, torque)
-        binned_gap = float(np.nanmax(np.abs(binned.falling_Nmm - binned.rising_Nmm)))
-        loops.append(Loop(carrier, alpha[last], torque[last], gap, area, binned_gap))
+    loops, carriers_Hz = [], tuple(carriers_Hz)
+    with Progress(len(carriers_Hz), "carrier") as progress:
+        for carrier in carriers_Hz:
+            plant = ActuatorModel(model.parameters, pwm_frequency_Hz=carrier, dt_s=model.dt_s,
+                                  mechanisms=model.mechanisms)
+            t = np.arange(0.0, cycles / frequency_Hz, plant.dt_s)
+            alpha = 0.5 - 0.5 * np.cos(2 * np.pi * frequency_Hz * t)
+            torque = plant.simulate(alpha, seed=seed).T_Nmm
+            last = t >= (cycles - 1) / frequency_Hz
+            gap, area = loop_metrics(alpha[last], torque[last])
+            binned = branches(t, alpha, torque)
+            binned_gap = float(np.nanmax(np.abs(binned.falling_Nmm - binned.rising_Nmm)))
+            loops.append(Loop(carrier, alpha[last], torque[last], gap, area, binned_gap))
+            progress.step(f"{carrier:g} Hz")
     return loops
 
 

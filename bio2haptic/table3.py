@@ -25,6 +25,7 @@ from .actuator.plant import ActuatorModel
 from .control.hhc import HHCParameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller
+from .progress import Progress
 from .tuning import simc_gains, step_test, tune
 
 DT_S = 1e-3
@@ -145,7 +146,11 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
     for name in controllers:
         own = hhc_parameters if (name == "hhc" and hhc_parameters is not None) else parameters
         loop = ClosedLoop(make_controller(name, own, tables, gains.get(name)), plant)
-        runs[name] = {label: loop.simulate(reference, omega, seed=seed) for label, reference in refs.items()}
+        with Progress(len(refs), f"Table III {name}") as progress:
+            runs[name] = {}
+            for label, reference in refs.items():
+                runs[name][label] = loop.simulate(reference, omega, seed=seed)
+                progress.step(label)
         squares = [metrics.step_metrics(run.t_s, run.T_ref_Nmm, run.T_Nmm)
                    for label, run in runs[name].items() if "square" in label]
         cells[("square RMSE [N mm]", name)] = float(np.mean([m.rmse_Nmm for m in squares]))
