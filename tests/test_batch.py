@@ -149,7 +149,9 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
     assert (out / "reports" / "lagging.json").read_text() == before["lagging.json"]
 
 
-def test_another_subject_is_not_reused_and_a_glob_selects_files(recordings, tmp_path, scheduler, capsys):
+def test_another_subject_is_not_reused_and_a_glob_selects_files(recordings, tmp_path, scheduler, capsys,
+                                                               monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # the counts are progress, shown as lines though captured
     out = tmp_path / "batch"
     pattern = str(recordings / "l*.csv")
     assert main(["diagnose-batch", pattern, "--kind", "damper", "--out", str(out), "--scheduler", scheduler]) == 0
@@ -206,7 +208,8 @@ def test_an_unreachable_scheduler_is_one_line(recordings, tmp_path, capsys, monk
     assert len(lines) == 1 and "cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'" in lines[0]
 
 
-def test_a_sweep_over_the_flow_rate_raises_the_plateau(tmp_path, scheduler, capsys):
+def test_a_sweep_over_the_flow_rate_raises_the_plateau(tmp_path, scheduler, capsys, monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # the counts are progress, shown as lines though captured
     out = tmp_path / "sweep"
     assert main(["sweep", "infusion_medium", "--vary", "Q=5e-11:1.5e-10:3", "--out", str(out),
                  "--scheduler", scheduler]) == 0
