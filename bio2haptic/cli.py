@@ -14,7 +14,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from . import cli_batch, cli_rig, cli_tools, interrupts
+from . import cli_batch, cli_rig, cli_tools, interrupts, progress
 from .cli_common import check_actuator
 from .cases import Case, check_library, load_case
 from .control.registry import CONTROLLER_NAMES
@@ -163,6 +163,9 @@ def _build_parser() -> argparse.ArgumentParser:
     study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml")
     study.add_argument("--out", type=Path, default=Path("pwm_study"), help="output folder (default pwm_study)")
     study.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    for name in PROGRESS_COMMANDS:
+        commands.choices[name].add_argument("--quiet", action="store_true",
+                                            help="no progress display (it is shown only on a terminal anyway)")
     return parser
 
 
@@ -344,6 +347,7 @@ def _identify(args: argparse.Namespace) -> None:
     from .actuator.plant import ActuatorModel
     from .control.hhc import load_hhc_parameters
     from .identify import identify_to_file
+    import numpy as np
 
     model = (ActuatorModel(load_actuator_parameters(args.actuator).values, pwm_frequency_Hz=args.pwm_hz)
              if args.model else None)
@@ -353,6 +357,10 @@ def _identify(args: argparse.Namespace) -> None:
     print(f"sweeps          {', '.join(f'{f:g} Hz' for f in summary.frequencies_Hz)} ({summary.origin})")
     print(f"backbone        {tables.torque_min_Nmm:.2f}-{tables.torque_max_Nmm:.2f} N mm, "
           f"{tables.backbone_torque_Nmm.size} breakpoints")
+    if summary.backbone_se_Nmm is not None and np.isfinite(summary.backbone_se_Nmm).any():
+        errors = summary.backbone_se_Nmm[np.isfinite(summary.backbone_se_Nmm)]
+        print(f"backbone error  standard error of the bin means {np.median(errors):.3g} N mm median, "
+              f"{errors.max():.3g} N mm largest (sensor noise about a line in each bin)")
     for rate, curve in zip(tables.rates_Nmm_s, tables.compensation_h):
         print(f"h_j at {rate:7.2f} N mm/s  max {curve.max():.4f}, mean {curve.mean():.4f} duty")
     print(f"wrote           {', '.join(str(path) for path in summary.files)}")
@@ -375,14 +383,16 @@ def _diagnose(args: argparse.Namespace) -> None:
     from . import io
     from .diagnose.engine import significant
     from .diagnose.report import diagnosis_provenance, run_diagnosis, write_outputs
+    from .diagnose.uncertainty import summary_line
     from .plots import check_figure_path
+    from .progress import Progress
 
     outputs = [path for path in (args.json, args.figure) if path is not None]
     if args.figure is not None:
         check_figure_path(args.figure)
     io.refuse_overwrite(outputs, args.force)  # before the work, not after it
-    d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout=args.holdout,
-                      progress=lambda message: print(f"  {message} ...", file=sys.stderr, flush=True))
+    with Progress(None, "diagnosis") as progress:
+        d = run_diagnosis(args.recording, case=args.case, kind=args.kind, holdout=args.holdout, progress=progress)
     for warning in d.warnings:
         print(f"warning         {warning}")
     print(f"verdict         {d.verdict}")
@@ -393,6 +403,9 @@ def _diagnose(args: argparse.Namespace) -> None:
               "input acts")
     for reason in d.misfit:
         print(f"misfit          {reason}")
+    for fit in ("baseline", "improved"):
+        for name, entry in d.uncertainty.get(fit, {}).get("params", {}).items():
+            print(f"{'nominal fit' if fit == 'baseline' else 'improved fit':<15} {summary_line(name, entry)}")
     if d.suggestion:
         print(f"suggestion      {d.suggestion}")
     for window in significant(d.mismatch)[:5]:
@@ -421,8 +434,13 @@ COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "
             "play": _play, **cli_rig.HANDLERS, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 
 
+# Commands whose long work shows progress on a terminal; --quiet turns it off.
+PROGRESS_COMMANDS = ("render", "identify", "diagnose", "diagnose-batch", "sweep", "pwm-study")
+
+
 def _run(args: argparse.Namespace) -> int:
     """Run the command's function; its exit code (0 unless it returns one)."""
+    progress.set_quiet(getattr(args, "quiet", False))
     return COMMANDS[args.command](args) or 0
 
 

@@ -16,6 +16,13 @@ HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
 
 # -- diagnose-batch: every recording of a folder on Dask -------------------------------------
 def add_diagnose_batch(commands) -> None:
+    """Add the ``diagnose-batch`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     batch = commands.add_parser(
         "diagnose-batch", help="diagnose a folder (or glob) of recordings on Dask: one report each and one table",
         description="Diagnoses every recording (of a folder, a glob, or a --manifest that gives each its held-out "
@@ -41,10 +48,11 @@ def add_diagnose_batch(commands) -> None:
 
 
 def _diagnose_batch(args: argparse.Namespace) -> int:
-    from .batch.cluster import check_workers, dask_client
+    from .batch.cluster import check_workers, dask_client, require_dask
     from .batch.diagnose import diagnose_batch
     from .batch.inputs import plan_jobs
 
+    require_dask("diagnose-batch")
     check_workers(args.workers)
     # bad input (subjects, files, the manifest's rows) is refused before a cluster starts
     plan_jobs(args.recordings, manifest=args.manifest, kind=args.kind, case=args.case, exclude=args.out)
@@ -68,6 +76,13 @@ HANDLERS["diagnose-batch"] = _diagnose_batch
 
 # -- sweep: a case over a grid or a Latin hypercube of its parameters, on Dask ------------------
 def add_sweep(commands) -> None:
+    """Add the ``sweep`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
     sweep = commands.add_parser(
         "sweep", help="evaluate a case over a grid (or Latin hypercube) of tissue parameters on Dask",
         description="Tissue signal, torque reference and perceptual checks at every point (with --render also the "
@@ -94,9 +109,10 @@ def add_sweep(commands) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> None:
-    from .batch.cluster import check_workers, dask_client
+    from .batch.cluster import check_workers, dask_client, require_dask
     from .batch.sweep import check_axes, check_ends, parse_vary, run_sweep
 
+    require_dask("sweep")
     if args.seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
     case = load_case(args.case)

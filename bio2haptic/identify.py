@@ -21,6 +21,8 @@ from kernel.validation import ParameterError
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel
 from .control.tables import HHCTables, breakpoint_rate_Nmm_s
+from .diagnose.uncertainty import covariance
+from .progress import Progress
 
 BINS = 20  # duty bins over [0, 1] for the branch means (5 % of duty each)
 PAPER_SWEEP_FREQUENCIES_HZ = (0.1, 0.5, 1.0)
@@ -35,10 +37,19 @@ class SweepBranches:
     alpha: np.ndarray  # bin centres
     rising_Nmm: np.ndarray
     falling_Nmm: np.ndarray
+    rising_se_Nmm: np.ndarray | None = None  # standard errors of the branch means (bin_mean_errors)
+    falling_se_Nmm: np.ndarray | None = None
 
     @property
     def backbone_Nmm(self) -> np.ndarray:
         return 0.5 * (self.rising_Nmm + self.falling_Nmm)
+
+    @property
+    def backbone_se_Nmm(self) -> np.ndarray | None:
+        """Standard error of the backbone per bin (the two branch means' errors, independent)."""
+        if self.rising_se_Nmm is None or self.falling_se_Nmm is None:
+            return None
+        return 0.5 * np.hypot(self.rising_se_Nmm, self.falling_se_Nmm)
 
     @property
     def span_Nmm(self) -> float:
@@ -96,7 +107,30 @@ def branches(t_s, alpha, torque_Nmm, *, skip_periods: float = 1.0) -> SweepBranc
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(counts > 0, sums / counts, np.nan)
 
-    return SweepBranches(frequency, 0.5 * (edges[1:] + edges[:-1]), mean_per_bin(rising), mean_per_bin(~rising))
+    return SweepBranches(frequency, 0.5 * (edges[1:] + edges[:-1]), mean_per_bin(rising), mean_per_bin(~rising),
+                         bin_mean_errors(index, a, T, rising), bin_mean_errors(index, a, T, ~rising))
+
+
+def bin_mean_errors(index, alpha, torque_Nmm, mask) -> np.ndarray:
+    """Standard error [N mm] of each duty bin's mean torque, NaN where a bin has under 3 samples.
+
+    Per bin, the least-squares line T = m + s·(α − ᾱ) about the bin's mean duty ᾱ: its
+    intercept m is the bin's mean torque, and its covariance σ²(JᵀJ)⁻¹ (σ² from the
+    residual about the line, so the torque's own rise across a bin is not counted as noise)
+    gives the error of m. Samples are taken as independent: with correlated sensor noise
+    the error is too small.
+    """
+    errors = np.full(BINS, np.nan)
+    for k in range(BINS):
+        inside = mask & (index == k)
+        if inside.sum() < 3:
+            continue
+        a = alpha[inside]
+        design = np.column_stack([np.ones(a.size), a - a.mean()])
+        coefficients, *_ = np.linalg.lstsq(design, torque_Nmm[inside], rcond=None)
+        cov, _, _ = covariance(design, torque_Nmm[inside] - design @ coefficients)
+        errors[k] = float(np.sqrt(cov[0, 0]))
+    return errors
 
 
 def identify_tables(sweeps: list[SweepBranches], *, torque_min_Nmm: float | None = None,
@@ -149,21 +183,40 @@ def _half_duty_gap(sweep: SweepBranches, backbone_torque, backbone_alpha, grid) 
 def model_sweeps(model: ActuatorModel, frequencies_Hz=PAPER_SWEEP_FREQUENCIES_HZ, *, periods: float = 3.0,
                  omega_rad_s: float = 1.0, seed: int = 0) -> list[SweepBranches]:
     """Run the paper's full-range sinusoidal sweeps on the actuator model."""
-    result = []
-    for frequency in frequencies_Hz:
-        t = np.arange(0.0, periods / frequency, model.dt_s)
-        alpha = 0.5 - 0.5 * np.cos(2.0 * np.pi * frequency * t)
-        run = model.simulate(alpha, omega_rad_s, seed=seed)
-        result.append(branches(t, alpha, run.T_Nmm))
+    result, frequencies_Hz = [], tuple(frequencies_Hz)
+    with Progress(len(frequencies_Hz), "sweep") as progress:
+        for frequency in frequencies_Hz:
+            t = np.arange(0.0, periods / frequency, model.dt_s)
+            alpha = 0.5 - 0.5 * np.cos(2.0 * np.pi * frequency * t)
+            run = model.simulate(alpha, omega_rad_s, seed=seed)
+            result.append(branches(t, alpha, run.T_Nmm))
+            progress.step(f"{frequency:g} Hz")
     return result
 
 
 @dataclass(frozen=True)
 class IdentifyResult:
+    """What :func:`identify_to_file` identified and wrote.
+
+    Attributes
+    ----------
+    tables : HHCTables
+        Backbone, inverse look-up table and compensation curves.
+    frequencies_Hz : tuple of float
+        The sweeps' input frequencies [Hz].
+    origin : str
+        Where the sweeps came from (the model or the files).
+    files : tuple of Path
+        The tables' TOML and the figure, if asked for.
+    backbone_se_Nmm : numpy.ndarray or None
+        Standard error [N mm] of each bin mean of the slowest sweep's backbone.
+    """
+
     tables: HHCTables
     frequencies_Hz: tuple[float, ...]
     origin: str
     files: tuple[Path, ...]
+    backbone_se_Nmm: np.ndarray | None = None  # per bin of the slowest sweep (SweepBranches.backbone_se_Nmm)
 
 
 def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = None, figure: Path | None = None,
@@ -193,4 +246,6 @@ def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = Non
         if figure:
             plots.identification_figure(staging.file(figure), sweeps, tables)
     files = (out, figure) if figure else (out,)
-    return IdentifyResult(tables, tuple(sweep.frequency_Hz for sweep in sweeps), origin, files)
+    slowest = min(sweeps, key=lambda sweep: sweep.frequency_Hz)
+    return IdentifyResult(tables, tuple(sweep.frequency_Hz for sweep in sweeps), origin, files,
+                          slowest.backbone_se_Nmm)

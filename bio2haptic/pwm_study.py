@@ -20,12 +20,28 @@ import pandas as pd
 from . import atomic, io, plots
 from .actuator.plant import ActuatorModel
 from .identify import branches
+from .progress import Progress
 
 PAPER_CARRIERS_HZ = (16.0, 100.0, 1_000.0, 10_000.0, 20_000.0)
 
 
 @dataclass(frozen=True, eq=False)
 class Loop:
+    """The last cycle of a duty sweep at one PWM carrier, and its hysteresis metrics.
+
+    Attributes
+    ----------
+    pwm_frequency_Hz : float
+    alpha, torque_Nmm : numpy.ndarray
+        Duty [-] and torque [N mm] over the last cycle.
+    branch_gap_Nmm : float
+        Largest gap between the rising and falling branches [N mm].
+    area_Nmm : float
+        The loop's area in the duty-torque plane [N mm].
+    binned_gap_Nmm : float
+        The same gap from the binned branch means used by ``identify`` [N mm].
+    """
+
     pwm_frequency_Hz: float
     alpha: np.ndarray  # last cycle
     torque_Nmm: np.ndarray
@@ -50,18 +66,39 @@ def loop_metrics(alpha: np.ndarray, torque: np.ndarray) -> tuple[float, float]:
 
 def pwm_study(model: ActuatorModel, carriers_Hz=PAPER_CARRIERS_HZ, *, frequency_Hz: float = 1.0,
               cycles: int = 3, seed: int = 0) -> list[Loop]:
-    loops = []
-    for carrier in carriers_Hz:
-        plant = ActuatorModel(model.parameters, pwm_frequency_Hz=carrier, dt_s=model.dt_s,
-                              mechanisms=model.mechanisms)
-        t = np.arange(0.0, cycles / frequency_Hz, plant.dt_s)
-        alpha = 0.5 - 0.5 * np.cos(2 * np.pi * frequency_Hz * t)
-        torque = plant.simulate(alpha, seed=seed).T_Nmm
-        last = t >= (cycles - 1) / frequency_Hz
-        gap, area = loop_metrics(alpha[last], torque[last])
-        binned = branches(t, alpha, torque)
-        binned_gap = float(np.nanmax(np.abs(binned.falling_Nmm - binned.rising_Nmm)))
-        loops.append(Loop(carrier, alpha[last], torque[last], gap, area, binned_gap))
+    """The seed paper's PWM-frequency study (Fig. 4(a)) on the actuator model.
+
+    Parameters
+    ----------
+    model : ActuatorModel
+        Its parameters and mechanisms; the carrier is replaced by each of ``carriers_Hz``.
+    carriers_Hz : iterable of float
+        PWM carriers [Hz] (default the paper's, 16 Hz to 20 kHz).
+    frequency_Hz : float
+        The duty sweep's frequency [Hz].
+    cycles : int
+        Sweep cycles; the last one is measured.
+    seed : int
+        Seed of the sensor noise.
+
+    Returns
+    -------
+    list of Loop
+    """
+    loops, carriers_Hz = [], tuple(carriers_Hz)
+    with Progress(len(carriers_Hz), "carrier") as progress:
+        for carrier in carriers_Hz:
+            plant = ActuatorModel(model.parameters, pwm_frequency_Hz=carrier, dt_s=model.dt_s,
+                                  mechanisms=model.mechanisms)
+            t = np.arange(0.0, cycles / frequency_Hz, plant.dt_s)
+            alpha = 0.5 - 0.5 * np.cos(2 * np.pi * frequency_Hz * t)
+            torque = plant.simulate(alpha, seed=seed).T_Nmm
+            last = t >= (cycles - 1) / frequency_Hz
+            gap, area = loop_metrics(alpha[last], torque[last])
+            binned = branches(t, alpha, torque)
+            binned_gap = float(np.nanmax(np.abs(binned.falling_Nmm - binned.rising_Nmm)))
+            loops.append(Loop(carrier, alpha[last], torque[last], gap, area, binned_gap))
+            progress.step(f"{carrier:g} Hz")
     return loops
 
 

@@ -25,6 +25,7 @@ from .actuator.plant import ActuatorModel
 from .control.hhc import HHCParameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller
+from .progress import Progress
 from .tuning import simc_gains, step_test, tune
 
 DT_S = 1e-3
@@ -49,6 +50,22 @@ TUNINGS = ("simc", "optimised")
 
 
 def square(low, high, plateau_s, cycles, dt_s=DT_S):
+    """A square-wave reference alternating ``low`` and ``high`` plateaus.
+
+    Parameters
+    ----------
+    low, high : float
+        Plateau torques [N mm].
+    plateau_s : float
+        Length of each plateau [s].
+    cycles : int
+    dt_s : float
+        Sample period [s].
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     samples = int(round(plateau_s / dt_s))
     return np.tile(np.concatenate([np.full(samples, low), np.full(samples, high)]), cycles)
 
@@ -129,7 +146,11 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
     for name in controllers:
         own = hhc_parameters if (name == "hhc" and hhc_parameters is not None) else parameters
         loop = ClosedLoop(make_controller(name, own, tables, gains.get(name)), plant)
-        runs[name] = {label: loop.simulate(reference, omega, seed=seed) for label, reference in refs.items()}
+        with Progress(len(refs), f"Table III {name}") as progress:
+            runs[name] = {}
+            for label, reference in refs.items():
+                runs[name][label] = loop.simulate(reference, omega, seed=seed)
+                progress.step(label)
         squares = [metrics.step_metrics(run.t_s, run.T_ref_Nmm, run.T_Nmm)
                    for label, run in runs[name].items() if "square" in label]
         cells[("square RMSE [N mm]", name)] = float(np.mean([m.rmse_Nmm for m in squares]))
@@ -150,16 +171,46 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
 
 
 def paper(metric: str, name: str) -> float:
+    """The seed paper's Table III value of ``metric`` for controller ``name`` (unit as in the metric's name)."""
     return PAPER[metric][CONTROLLERS.index(name)]
 
 
 def within(value: float, metric: str, name: str, tolerance: float = TOLERANCE) -> bool:
+    """Whether ``value`` lies within ``tolerance`` (relative) of the paper's Table III cell.
+
+    Parameters
+    ----------
+    value : float
+    metric, name : str
+        The row and the controller.
+    tolerance : float
+        Relative tolerance (default ±30 %).
+
+    Returns
+    -------
+    bool
+    """
     target = paper(metric, name)
     return bool(np.isfinite(value) and abs(value - target) <= tolerance * abs(target))
 
 
 @dataclass(frozen=True)
 class Score:
+    """How many Table III cells the model reproduces (within ±30 %), overall and by group.
+
+    Attributes
+    ----------
+    matched, total : int
+    calibration_matched, calibration_total : int
+        The cells the twin was calibrated on.
+    held_out_matched, held_out_total : int
+        The others.
+    sign_matches, sign_rows : int
+        Rows where "HHC better than PID" has the paper's sign.
+    response_times_within : int
+        Response-time cells within tolerance (of three).
+    """
+
     matched: int  # cells within +-30 %
     total: int
     calibration_matched: int
@@ -178,6 +229,17 @@ def hhc_vs_pid_sign_matches(cells: dict, metric: str) -> bool:
 
 
 def score(cells: dict) -> Score:
+    """Score a Table III of cells against the paper.
+
+    Parameters
+    ----------
+    cells : dict
+        ``(metric, controller) -> value``.
+
+    Returns
+    -------
+    Score
+    """
     keys = [key for key in cells if key[1] in CONTROLLERS]
     ok = {key: within(cells[key], *key) for key in keys}
     calibration = [key for key in keys if key in CALIBRATION]

@@ -90,14 +90,15 @@ def _table(out: Path) -> pd.DataFrame:
 
 
 def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_row(recordings, tmp_path, scheduler,
-                                                                                   capsys):
+                                                                                   capsys, monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # progress as lines, though the output is captured
     out = tmp_path / "batch"
     command = ["diagnose-batch", str(recordings), "--kind", "damper", "--out", str(out), "--scheduler", scheduler]
     assert main(command) == 1  # one recording failed
     captured = capsys.readouterr()
     assert "diagnosed 3, reused 0, failed 1" in captured.out
     assert "4 recordings: 0 reports up to date, 4 to diagnose on 2 workers" in captured.err
-    assert "diagnosis 4/4" in captured.err and "ETA" in captured.err
+    assert "diagnosis 4/4" in captured.err and "ETA 0 s" in captured.err and "failed 1" in captured.err
     assert captured.err.strip().splitlines()[-1].startswith("bio2haptic diagnose-batch: error: 1 of 4 recordings")
 
     assert sorted(path.name for path in (out / "reports").iterdir()) == ["hysteretic.json", "lagging.json",
@@ -150,7 +151,9 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
     assert (out / "reports" / "lagging.json").read_text() == before["lagging.json"]
 
 
-def test_another_subject_is_not_reused_and_a_glob_selects_files(recordings, tmp_path, scheduler, capsys):
+def test_another_subject_is_not_reused_and_a_glob_selects_files(recordings, tmp_path, scheduler, capsys,
+                                                               monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # the counts are progress, shown as lines though captured
     out = tmp_path / "batch"
     pattern = str(recordings / "l*.csv")
     assert main(["diagnose-batch", pattern, "--kind", "damper", "--out", str(out), "--scheduler", scheduler]) == 0
@@ -207,7 +210,8 @@ def test_an_unreachable_scheduler_is_one_line(recordings, tmp_path, capsys, monk
     assert len(lines) == 1 and "cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'" in lines[0]
 
 
-def test_a_sweep_over_the_flow_rate_raises_the_plateau(tmp_path, scheduler, capsys):
+def test_a_sweep_over_the_flow_rate_raises_the_plateau(tmp_path, scheduler, capsys, monkeypatch):
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # the counts are progress, shown as lines though captured
     out = tmp_path / "sweep"
     assert main(["sweep", "infusion_medium", "--vary", "Q=5e-11:1.5e-10:3", "--out", str(out),
                  "--scheduler", scheduler]) == 0
@@ -296,8 +300,9 @@ def _manifest(path: Path, rows: list[str]) -> Path:
     return path
 
 
-def test_a_manifest_gives_each_recording_its_holdout_and_subject(tmp_path, scheduler, capsys):
+def test_a_manifest_gives_each_recording_its_holdout_and_subject(tmp_path, scheduler, capsys, monkeypatch):
     """Each row's held-out recording scores its candidates exactly as ``diagnose --holdout`` does."""
+    monkeypatch.setenv("BIO2HAPTIC_PROGRESS", "lines")  # the warm-up line is progress, shown as lines though captured
     from bio2haptic.diagnose.report import run_diagnosis
 
     folder = tmp_path / "runs"

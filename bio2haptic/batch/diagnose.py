@@ -35,7 +35,8 @@ from bio2haptic import atomic, interrupts
 from bio2haptic.cases import load_case
 from kernel.validation import ParameterError
 
-from .cluster import Progress, worker_count
+from ..progress import Progress
+from .cluster import worker_count
 from .inputs import Job, plan_jobs
 
 REPORTS = "reports"
@@ -49,6 +50,18 @@ IN_FLIGHT_PER_WORKER = 2  # recordings sent ahead of the workers, so memory stay
 
 @dataclass(frozen=True)
 class BatchResult:
+    """What a batch diagnosis produced.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per recording (``TABLE_COLUMNS``): status, verdict, error, timings, report path.
+    files : tuple of Path
+        ``diagnoses.parquet`` and ``diagnoses.csv``.
+    diagnosed, reused, failed : int
+        Recordings diagnosed in this run, whose earlier report was still valid, that failed.
+    """
+
     table: pd.DataFrame
     files: tuple[Path, ...]  # the two tables
     diagnosed: int
@@ -57,6 +70,19 @@ class BatchResult:
 
 
 def report_path(out: Path, recording: Path) -> Path:
+    """Where the report of ``recording`` goes: ``OUT/reports/STEM.json``.
+
+    Parameters
+    ----------
+    out : Path
+        The batch's output folder.
+    recording : Path
+        The recording file.
+
+    Returns
+    -------
+    Path
+    """
     return Path(out) / REPORTS / f"{recording.stem}.json"
 
 
@@ -185,7 +211,7 @@ def _finished(job: Job, sha: str, holdout_sha: str | None, outcome: dict, rows: 
     report = outcome["report"]
     if report is None:
         rows[job.recording] = _row(job, sha, "failed", None, outcome["error"], outcome["seconds"], out)
-        progress.update("failed", job.recording.name)
+        progress.step(job.recording.name, "failed")
         return
     inputs = {"recording": {"path": str(job.recording), "sha256": sha}}
     if job.holdout is not None:
@@ -197,7 +223,7 @@ def _finished(job: Job, sha: str, holdout_sha: str | None, outcome: dict, rows: 
                        **({} if job.holdout is None else {"holdout": str(job.holdout)}), **job.subject}
     _write_report(report_path(out, job.recording), report)
     rows[job.recording] = _row(job, sha, "diagnosed", report, None, outcome["seconds"], out)
-    progress.update("diagnosed", job.recording.name)
+    progress.step(job.recording.name, "diagnosed")
 
 
 def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, out: Path) -> None:
@@ -240,7 +266,7 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
     force : bool
         Diagnose every recording again, even one whose report is up to date.
     progress_stream : file, optional
-        Where the progress lines go (default stderr).
+        Where the progress goes (default stderr; shown only on a terminal, see bio2haptic.progress).
 
     Returns
     -------
@@ -276,11 +302,11 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
             rows[job.recording] = _row(job, sha, "reused", report, None, 0.0, out)
     reused = sum(row["status"] == "reused" for row in rows.values())
     progress = Progress(len(todo), "diagnosis", progress_stream)
-    print(f"{len(jobs)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
-          f"{worker_count(client)} workers", file=progress.stream, flush=True)
+    progress.say(f"{len(jobs)} recordings: {reused} reports up to date, {len(todo)} to diagnose on "
+                 f"{worker_count(client)} workers")
     if todo:  # each worker imports the diagnosis before its first recording, all of them at once
-        print(f"workers warmed up in {warm_up(client, 'diagnosis'):.1f} s", file=progress.stream, flush=True)
-        progress.started = time.perf_counter()  # the ETA counts from here
+        progress.say(f"workers warmed up in {warm_up(client, 'diagnosis'):.1f} s")
+        progress.bar.reset(total=len(todo))  # the ETA counts from here
 
     pending = iter(todo)
     sent: dict = {}  # future -> (job, sha256, holdout's sha256, when sent)
@@ -293,7 +319,7 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
                 held_out = None if job.holdout is None else (job.holdout.name, job.holdout.read_bytes())
             except OSError as error:
                 rows[job.recording] = _row(job, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
-                progress.update("failed", job.recording.name, worked=False)
+                progress.step(job.recording.name, "failed")
                 continue
             future = client.submit(diagnose_bytes, job.recording.name, data, kind=job.subject["kind"],
                                    case=job.case_file, holdout=held_out, shown=str(job.recording),
@@ -306,7 +332,8 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
     for _ in range(IN_FLIGHT_PER_WORKER * worker_count(client) + 1):
         send_next()
     try:
-        _gather(completed, sent, send_next, rows, progress, out)
+        with progress:
+            _gather(completed, sent, send_next, rows, progress, out)
     except interrupts.Interrupted as interruption:  # the reports finished so far are kept: a rerun resumes
         interruption.outputs_written = any(row["status"] == "diagnosed" for row in rows.values())
         raise

@@ -46,6 +46,7 @@ from .fit import Model, Problem, free_parameters, to_unit
 from .locate import mismatch_windows, noise_model, periodic_line
 from .recording import Recording, averaged
 from .results import Candidate, Window
+from .uncertainty import diagnosis_uncertainty
 
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
@@ -61,6 +62,29 @@ BOUND_UNITS = 0.01  # a refitted parameter this close to an end of its (log) ran
 
 @dataclass(frozen=True, eq=False)
 class Diagnosis:
+    """The result of :func:`diagnose`: the verdict, where and why, and the fitted models.
+
+    Attributes
+    ----------
+    kind, verdict : str
+        The recording kind; the accepted mechanism(s) joined by ``+``, ``none``,
+        ``unexplained`` or ``nominal_misfit``.
+    baseline, improved : Model
+        The refitted nominal model; the accepted model (or None).
+    candidates : list of Candidate
+        Every mechanism (and pair) tried, with its evidence [nats] and whether accepted.
+    mismatch, remaining : list of Window
+        Windows where the nominal model's (the final model's) residual stands out of its noise.
+    explanation : str
+        The plain-language summary.
+    t_s, measured, phase : numpy.ndarray
+        Time [s], the measured signal (unit of the kind: Pa, N, N mm) and phase labels.
+    seconds : float
+        Wall time [s].
+    uncertainty : dict
+        Standard errors of the fits (see :mod:`bio2haptic.diagnose.uncertainty`).
+    """
+
     kind: str
     verdict: str
     baseline: Model
@@ -79,6 +103,7 @@ class Diagnosis:
     suggestion: str = ""
     recording: object = None  # the cleaned recording table (pandas), inputs included
     held_out: np.ndarray | None = None  # samples held out of the fits (None: a separate held-out recording)
+    uncertainty: dict = field(default_factory=dict)  # standard errors of the fits (uncertainty.diagnosis_uncertainty)
 
     def to_pandas(self):
         """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
@@ -157,6 +182,16 @@ def above_noise(model: Model) -> bool:
 
 
 def significant(windows) -> list:
+    """The windows that carry at least ``MIN_SHARE`` of the squared error.
+
+    Parameters
+    ----------
+    windows : list of Window
+
+    Returns
+    -------
+    list of Window
+    """
     return [window for window in windows if window.share_of_error >= MIN_SHARE]
 
 
@@ -433,11 +468,29 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, [*recording.warnings, *_at_bounds(subject, baseline)],
                           quality, misfit, suggestion, recording.table,
-                          None if problem.holdout is not None else problem.holdout_mask)
+                          None if problem.holdout is not None else problem.holdout_mask,
+                          diagnosis_uncertainty(problem, baseline, improved))
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 
 def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
+    """The plain-language explanation of a diagnosis.
+
+    Parameters
+    ----------
+    d : Diagnosis
+        The diagnosis (its explanation still empty).
+    subject : Subject
+        The diagnosis subject, for the names of the fitted parameters.
+    nominal : frozenset of str
+        The nominal mechanisms.
+    unit_column : str
+        The measured column (``p_Pa``, ``F_N``, ``T_Nmm``), whose suffix gives the unit.
+
+    Returns
+    -------
+    str
+    """
     unit = unit_column.split("_", 1)[1].replace("Nmm", "N mm")
     parts = [f"The refitted nominal model ({', '.join(sorted(nominal)) or 'base formulation'}) leaves an RMSE of "
              f"{d.baseline.rmse_fit:.4g} {unit} on the fitted data and {d.baseline.rmse_holdout:.4g} {unit} on held-out "
