@@ -38,6 +38,7 @@ gain = 56.0
 
 
 def case_name(case: BlindCase) -> str:
+    """The file stem of a blind case's recordings and report: ``KIND_SEED``."""
     return f"{case.kind}_{case.seed}"
 
 

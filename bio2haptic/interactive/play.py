@@ -182,6 +182,7 @@ def rendering_summary(case, interactive, table, actuator) -> dict:
 
 
 def case_summary(case) -> dict:
+    """The case's name, title, file and sources, for a report."""
     return {"name": case.name, "title": case.title, "file": str(case.path) if case.path else None,
             "sources": list(case.sources)}
 
@@ -204,6 +205,7 @@ def _report(case, operator, interactive, table, actuator, seed, seconds) -> dict
 
 
 def mapping(interactive) -> dict:
+    """How the knob drives the tissue (mode, lead, syringe bore or needle z0, scaling), for a report."""
     driver, lead_mm = interactive.driver, interactive.driver.lead_m_per_turn * 1e3
     if interactive.mode == "syringe":
         return {"mode": "syringe", "lead_mm_per_turn": lead_mm, "syringe_bore_mm": driver.bore_m * 1e3,

@@ -43,6 +43,8 @@ INFUSION_RUN_TIME = ("permeability_m2", "fluid_viscosity_Pa_s", "youngs_modulus_
 
 @dataclass(frozen=True)
 class Entry:
+    """One value of the run-time parameter vector: its name, its value and its declared range."""
+
     name: str
     value: float
     bounds: Bounds
@@ -74,6 +76,7 @@ def needle_view(tissue: NeedleParameters, values: dict) -> SimpleNamespace:
 
 
 def infusion_candidates(model: InfusionModel) -> list[Entry]:
+    """The infusion tissue's values the syringe step reads at run time, with their declared ranges."""
     declared = bounds_of(InfusionParameters)
     return [Entry(name, getattr(model.parameters, name), declared[name]) for name in INFUSION_RUN_TIME]
 
