@@ -97,3 +97,16 @@ def test_tissue_viscoelasticity_creeps_like_a_kelvin_voigt_element(white_matter)
     elastic = model.cavity_compliance_m3_Pa * creeping.tip_pressure_Pa[1]
     stored = creeping.cavity_volume_m3[1] - elastic
     np.testing.assert_allclose(stored, model.creep_compliance_m3_Pa * creeping.tip_pressure_Pa[1], rtol=1e-4)
+
+
+def test_a_program_that_starts_with_the_pump_off_is_the_same_program_later(white_matter):
+    """A recorded series with a pump-off lead-in: the integrator must not step over the whole program."""
+    t = np.arange(0.0, 801.0, 2.0)
+    lead_in = FlowSchedule.from_series(t, np.where((t >= 100.0) & (t < 500.0), FLOW, 0.0))
+    at_once = FlowSchedule.from_series(t[:351], np.where((t[:351] >= 2.0) & (t[:351] < 402.0), FLOW, 0.0))
+    model = InfusionModel(white_matter, n_cells=60)
+    late = model.solve(lead_in, t).tip_pressure_Pa
+    early = model.solve(at_once, t[:351]).tip_pressure_Pa
+    assert late[t < 98.0].max() == 0.0
+    np.testing.assert_allclose(late[(t >= 98.0)][:351], early, rtol=1e-3, atol=1.0)
+    assert late.max() > 1000.0  # Pa: the infusion shows
