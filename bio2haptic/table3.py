@@ -14,6 +14,7 @@ every sinusoid and biomechanics cell (17) are held out and predicted with nothin
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,26 +91,31 @@ class Table3:
 
 
 def baseline_gains(plant: ActuatorModel, parameters: HHCParameters, tables, tuning: str, *,
-                   closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None) -> dict:
+                   closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None,
+                   slew_anti_windup: bool = False) -> dict:
     """PID and FF-PI gains by the named tuning procedure (see the module docstring).
 
     ``closed_loop_factors`` (SIMC only): τ_c of each baseline as a multiple of the step test's θ.
+    ``slew_anti_windup``: the baselines also hold their integral while slew-limited (``PIDGains``).
     """
     if tuning == "simc":
         model = step_test(plant)
         theta = max(model.dead_time_s, 1e-3)
         factors = closed_loop_factors or {}
-        return {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
-                                 else closed_loop_time_s) for name in ("pid", "ffpi")}
-    if tuning == "optimised":
-        return {name: tune(name, plant, parameters, tables).gains for name in ("pid", "ffpi")}
-    raise ValueError(f"tuning must be one of {list(TUNINGS)}, got {tuning!r}")
+        gains = {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
+                                  else closed_loop_time_s) for name in ("pid", "ffpi")}
+    elif tuning == "optimised":
+        gains = {name: tune(name, plant, parameters, tables, slew_anti_windup=slew_anti_windup).gains
+                 for name in ("pid", "ffpi")}
+    else:
+        raise ValueError(f"tuning must be one of {list(TUNINGS)}, got {tuning!r}")
+    return {name: dataclasses.replace(value, slew_anti_windup=slew_anti_windup) for name, value in gains.items()}
 
 
 def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, tuning: str = "simc",
              gains: dict | None = None, controllers=CONTROLLERS, only_squares: bool = False,
              closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None,
-             hhc_parameters: HHCParameters | None = None) -> Table3:
+             hhc_parameters: HHCParameters | None = None, slew_anti_windup: bool = False) -> Table3:
     """Run the controllers on ``plant`` and compute the Table III cells.
 
     ``only_squares`` runs only the square-wave references (the calibration rows);
@@ -119,7 +125,7 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
                              torque_min_Nmm=parameters.torque_min_Nmm, source="model sweeps")
     if gains is None:
         gains = baseline_gains(plant, parameters, tables, tuning, closed_loop_time_s=closed_loop_time_s,
-                               closed_loop_factors=closed_loop_factors)
+                               closed_loop_factors=closed_loop_factors, slew_anti_windup=slew_anti_windup)
     refs = references(plant.dt_s)
     phases, puncture_s = refs.pop("_phases"), refs.pop("_puncture_s")
     if only_squares:

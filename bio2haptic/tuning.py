@@ -40,13 +40,14 @@ class TuningResult:
 
 
 def tune(name: str, plant: ActuatorModel, parameters: HHCParameters, tables: HHCTables | None,
-         *, seed: int = 0, max_evaluations: int = 80) -> TuningResult:
+         *, seed: int = 0, max_evaluations: int = 80, slew_anti_windup: bool = False) -> TuningResult:
     """Nelder–Mead on the training RMSE for ``name`` in {"pid", "ffpi"}."""
     reference = training_reference(plant.dt_s)
 
     def gains_of(log_gains):
         values = 10.0 ** np.asarray(log_gains)
-        return PIDGains(float(values[0]), float(values[1]), float(values[2]) if values.size > 2 else 0.0)
+        return PIDGains(float(values[0]), float(values[1]), float(values[2]) if values.size > 2 else 0.0,
+                        slew_anti_windup=slew_anti_windup)
 
     def cost(log_gains):
         try:

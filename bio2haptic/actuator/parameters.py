@@ -48,6 +48,7 @@ class ActuatorParameters:
     housing_to_ambient_K_W: float = bounded("housing-to-ambient resistance", "K/W", 0.0, 1e3)
     sensor_bandwidth_Hz: float = bounded("sensor bandwidth", "Hz", 0.0, 1e5)
     sensor_noise_Nmm: float = bounded("sensor noise", "N mm", 0.0, 100.0, low_inclusive=True)
+    transducer_noise_Nmm: float = bounded("transducer noise", "N mm", 0.0, 100.0, low_inclusive=True)
     sensor_resolution_Nmm: float = bounded("sensor resolution", "N mm", 0.0, 100.0)
     sensor_delay_s: float = bounded("sensor delay", "s", 0.0, 0.05, low_inclusive=True)
     drive_speed_rad_s: float = bounded("drive speed", "rad/s", 0.0, 1e3)

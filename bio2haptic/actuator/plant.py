@@ -10,6 +10,7 @@ Chain (equations and sources in ``docs/actuator-model.md``):
            → Bingham multi-disk torque  T_y = N(2π/3)(r_o³−r_i³)·τ_y·tanh(ω/ω_ε), lag τ_f  (fluid_lag)
            + seal torque + viscous torque N·π·μ(T)·ω·(r_o⁴−r_i⁴)/(2h)     (speed_dependent_viscous)
            → torque sensor: first-order bandwidth, noise, quantisation    (sensor_dynamics)
+             with the bridge's noise before that filter                  (transducer_noise)
              and a pure delay of whole control periods                   (sensor_delay, an option)
     Joule heat i²R into a two-node thermal model; R(T) and μ(T) follow     (thermal_drift)
 
@@ -78,6 +79,10 @@ CATALOGUE = Catalogue("actuator", [
               source="Cytron MDD10A class"),
     Mechanism("duty_quantisation", "the PWM counter's duty resolution, α ← q·round(α/q)", diagnosable=False,
               source="seed paper: 40 MHz FPGA clock, 10 kHz carrier"),
+    Mechanism("transducer_noise", "the strain-gauge bridge's noise enters before the torque transmitter's output "
+              "filter: the reading's noise is low-pass, with its power where a feedback loop has its sensitivity peak",
+              (MechanismParameter("transducer_noise_Nmm", "N mm", 0.05, 20.0),), diagnosable=False,
+              source="DYN-200 instructions (digital output filter after the bridge amplifier); level identified"),
     Mechanism("flux_inductance", "the coil's inductance is its flux linkage through the gaps, "
               "L(i) = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s): slow at low current, fast in saturation",
               diagnosable=False,
@@ -146,6 +151,22 @@ def ripple_amplitude_A(alpha, resistance_ohm, p: ActuatorParameters, pwm_frequen
     return p.supply_voltage_V / resistance_ohm * on * off / (1.0 - ops.exp(-period_over_tau))
 
 
+def transducer_noise_input_Nmm(noise, p: ActuatorParameters, drive: DriveConfig, mechanisms: frozenset, ops):
+    """The bridge's noise ahead of the transmitter's filter [N·mm], held over the control period.
+
+    Scaled so that its RMS after the first-order filter is ``transducer_noise_Nmm``: a held
+    white input w through x ← a·x + (1 − a)·w has var x = (1 − a)/(1 + a)·var w, a = e^(−2π·f_c·dt)
+    over the period. The same standard normal sample drives the white readout noise
+    (``sensor_noise_Nmm``) after the filter; the sum is one coloured noise process.
+    """
+    if "transducer_noise" not in mechanisms:
+        return 0.0
+    if "sensor_dynamics" not in mechanisms:  # no filter: the bridge's noise reaches the reading white
+        return p.transducer_noise_Nmm * noise
+    a = ops.exp(-drive.dt_s * 2.0 * math.pi * p.sensor_bandwidth_Hz)
+    return p.transducer_noise_Nmm * ((1.0 + a) / (1.0 - a)) ** 0.5 * noise
+
+
 def _on_fraction(phase, alpha, step_phase, ops):
     """Share of the sub-step [phase, phase + step) (in carrier periods) with the switch on.
 
@@ -179,6 +200,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
     shear = ops.tanh(omega / p.speed_smoothing_rad_s)  # smooth sgn(ω), Bingham–Papanastasiou
     nominal_omega = omega
     sensor_decay = ops.exp(-h * 2.0 * math.pi * p.sensor_bandwidth_Hz)
+    bridge_noise = transducer_noise_input_Nmm(noise, p, drive, mechanisms, ops)
     torque = 0.0
     field = 0.0
     for _ in range(drive.substeps):
@@ -242,8 +264,8 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
             to_ambient = (housing_C - p.ambient_temperature_C) / p.housing_to_ambient_K_W
             coil_C = coil_C + h * (joule - to_housing) / p.coil_heat_capacity_J_K
             housing_C = housing_C + h * (to_housing - to_ambient) / p.housing_heat_capacity_J_K
-        sensor = sensor * sensor_decay + torque * (1.0 - sensor_decay) if "sensor_dynamics" in mechanisms \
-            else torque
+        sensor = sensor * sensor_decay + (torque + bridge_noise) * (1.0 - sensor_decay) \
+            if "sensor_dynamics" in mechanisms else torque + bridge_noise
     measured = sensor + p.sensor_noise_Nmm * noise
     measured = p.sensor_resolution_Nmm * ops.floor(measured / p.sensor_resolution_Nmm + 0.5)
     new_state = [current, magnetizing, *plays, fluid, coil_C, housing_C, sensor, phase, angle]

@@ -33,6 +33,7 @@ class PIDGains:
     integral_time_s: float
     derivative_time_s: float = 0.0
     derivative_filter: float = 10.0
+    slew_anti_windup: bool = False  # also hold the integral while the slew-rate limit holds the command back
 
     def __post_init__(self) -> None:
         check_range("proportional gain", self.proportional_per_Nmm, "1/(N mm)", 0.0, 1.0)
@@ -67,15 +68,30 @@ def pid_step(state, inputs, p: HHCParameters, gains: PIDGains, tables: HHCTables
                           + gains.derivative_time_s * gains.derivative_filter / denominator * (error - error_prev))
     else:
         derivative_new = 0.0 * derivative
+    step = p.slew_rate_per_s * Ts
+    if gains.slew_anti_windup:  # conditional integration against the rate limit too
+        integral_new = _held_while_slewing(integral, integral_new, error, alpha_ff + gains.proportional_per_Nmm * (
+            error + integral_new + derivative_new) - alpha_prev, step, ops)
     alpha_fb = gains.proportional_per_Nmm * (error + integral_new + derivative_new)
     unsaturated = alpha_ff + alpha_fb
-    step = p.slew_rate_per_s * Ts
     alpha = saturate(alpha_prev + saturate(unsaturated - alpha_prev, -step, step, ops), p.alpha_min, p.alpha_max, ops)
     new_state = [ops.where(valid, value, old) for value, old in zip(
         [reference_new, measured_new, error, alpha, integral_new, derivative_new], state)]
     outputs = [new_state[ALPHA_PREV], alpha_ff, alpha_fb, error, ops.where(valid, 0.0, 1.0),
                ops.where(alpha == unsaturated, 0.0, 1.0)]
     return new_state, outputs
+
+
+def _held_while_slewing(integral, integral_new, error, change, step, ops):
+    """The old integral where the command's change exceeds the slew step and the error pushes the same way.
+
+    Conditional integration (Åström & Hägglund, *Advanced PID Control*, 2006, §3.5) treats a
+    rate-limited actuator like a level-limited one: while the limit, not the controller, sets
+    the command, integrating the error only winds the integral up.
+    """
+    slewing_up = ops.all_of(change > step, error > 0.0)
+    slewing_down = ops.all_of(change < -step, error < 0.0)
+    return ops.where(ops.any_of(slewing_up, slewing_down), integral, integral_new)
 
 
 def check_tables_needed(name: str, tables: HHCTables | None) -> None:

@@ -1,0 +1,60 @@
+"""The torque transducer's bridge noise ahead of its filter, and the baselines' anti-windup on the slew limit."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from bio2haptic.actuator.parameters import load_actuator_parameters
+from bio2haptic.actuator.plant import DEFAULT_MECHANISMS, ActuatorModel
+from bio2haptic.control import baselines
+from bio2haptic.control.hhc import load_hhc_parameters
+from kernel.ops import PythonMath
+
+SAMPLES = 20_000
+
+
+@pytest.fixture(scope="module")
+def knob():
+    return dataclasses.replace(load_actuator_parameters().values, sensor_bandwidth_Hz=75.0, sensor_noise_Nmm=0.0,
+                               sensor_resolution_Nmm=1e-6, transducer_noise_Nmm=2.0)
+
+
+def noise_of(model):
+    duty = np.full(SAMPLES, 0.4)
+    return model.simulate(duty, seed=11).T_Nmm[2000:] - model.simulate(duty, seed=None).T_Nmm[2000:]
+
+
+def test_bridge_noise_has_its_rms_after_the_filter_and_the_filters_correlation(knob):
+    noise = noise_of(ActuatorModel(knob, mechanisms=DEFAULT_MECHANISMS | {"transducer_noise"}))
+    assert np.std(noise) == pytest.approx(2.0, rel=0.08)
+    # a first-order filter x <- a x + (1 - a) w of white w: lag-1 autocorrelation a = exp(-2 pi f_c dt)
+    lag1 = np.corrcoef(noise[:-1], noise[1:])[0, 1]
+    assert lag1 == pytest.approx(math.exp(-2 * math.pi * 75.0 * 1e-3), abs=0.03)
+    # the readout noise after the filter is white: lag-1 correlation near 0
+    white = noise_of(ActuatorModel(dataclasses.replace(knob, sensor_noise_Nmm=2.0), mechanisms=DEFAULT_MECHANISMS))
+    assert abs(np.corrcoef(white[:-1], white[1:])[0, 1]) < 0.03 and np.std(white) == pytest.approx(2.0, rel=0.05)
+
+
+def test_bridge_noise_off_or_at_zero_leaves_the_reading_alone(knob):
+    duty = np.full(3000, 0.4)
+    plain = ActuatorModel(knob).simulate(duty, seed=5).T_Nmm
+    silent = dataclasses.replace(knob, transducer_noise_Nmm=0.0)
+    on = ActuatorModel(silent, mechanisms=DEFAULT_MECHANISMS | {"transducer_noise"}).simulate(duty, seed=5).T_Nmm
+    np.testing.assert_allclose(on, plain, rtol=0, atol=1e-12)
+
+
+def test_the_baselines_integral_holds_only_while_the_slew_limit_holds_the_command():
+    p = load_hhc_parameters().values
+    state = baselines.initial_state(p)
+    state[0] = state[1] = 10.0
+    for slew in (False, True):
+        gains = baselines.PIDGains(2e-3, 0.05, slew_anti_windup=slew)
+        # a 200 N mm error asks for 0.4 duty at once; the slew limit allows 0.02 a sample
+        new_state, outputs = baselines.pid_step(state, (210.0, 10.0), p, gains, None, PythonMath)
+        assert outputs[0] == pytest.approx(p.slew_rate_per_s * p.sample_time_s)
+        assert (new_state[baselines.STATE.index("integral_Nmm")] == 0.0) is slew
+        # a small error the slew step covers: both integrate
+        new_state, _ = baselines.pid_step(state, (12.0, 10.0), p, gains, None, PythonMath)
+        assert new_state[baselines.STATE.index("integral_Nmm")] > 0.0
