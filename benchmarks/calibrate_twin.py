@@ -38,12 +38,14 @@ from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
 
 FITTED = ("eddy_time_s", "sensor_delay_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm", "runout_torque_share",
-          "seal_ripple_Nmm")
+          "seal_ripple_Nmm", "transducer_noise_Nmm")
 # eddy_time_s is held to the 3-20 ms derived for 3-5 mm steel sections (mu0*mur*sigma*l^2/pi^2): the
-# slow part of the response is the coil's own flux linkage (flux_inductance), not a fitted lag
-START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0)
-LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0)
-HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0)
+# slow part of the response is the coil's own flux linkage (flux_inductance), not a fitted lag.
+# --runout-max bounds the run-out share (yield torque ~ B^2: a share s is some s/2 of gap reluctance,
+# 0.05 is 5 um of axial run-out on the 0.2 mm gap)
+START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0, 1.0)
+LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0, 0.05)
+HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0, 20.0)
 # with --fit-tuning: the baselines' SIMC closed-loop time tau_c as a multiple of the step test's theta
 TUNING = ("pid_tau_c_over_theta", "ffpi_tau_c_over_theta")
 TUNING_START, TUNING_LOW, TUNING_HIGH = (1.0, 1.0), (0.1, 0.1), (10.0, 10.0)
@@ -57,16 +59,24 @@ def main() -> None:
     parser.add_argument("--fit-tuning", action="store_true",
                         help="also fit each baseline's SIMC closed-loop time (tau_c/theta): how hard the rig's "
                              "'tuned PID' and FF-PI were tuned is not published")
+    parser.add_argument("--runout-max", type=float, default=HIGH[FITTED.index("runout_torque_share")],
+                        help="upper bound of the fitted run-out share (a machining tolerance)")
+    parser.add_argument("--slew-anti-windup", action="store_true",
+                        help="the baselines hold their integral while the slew limit holds the command")
     args = parser.parse_args()
     started = time.perf_counter()
     model = load_actuator_model(args.actuator)
+    # transducer_noise_Nmm is fitted only where the set switches transducer_noise on
+    names = [name for name in FITTED if name != "transducer_noise_Nmm" or "transducer_noise" in model.mechanisms]
     hhc = load_hhc_parameters().values
     history = []
 
-    fitted = FITTED + (TUNING if args.fit_tuning else ())
-    start_values = START + (TUNING_START if args.fit_tuning else ())
-    low_values = LOW + (TUNING_LOW if args.fit_tuning else ())
-    high_values = HIGH + (TUNING_HIGH if args.fit_tuning else ())
+    index = [FITTED.index(name) for name in names]
+    high = [args.runout_max if name == "runout_torque_share" else HIGH[i] for name, i in zip(names, index)]
+    fitted = tuple(names) + (TUNING if args.fit_tuning else ())
+    start_values = tuple(min(START[i], h) for i, h in zip(index, high)) + (TUNING_START if args.fit_tuning else ())
+    low_values = tuple(LOW[i] for i in index) + (TUNING_LOW if args.fit_tuning else ())
+    high_values = tuple(high) + (TUNING_HIGH if args.fit_tuning else ())
 
     def values_of(x):
         return {name: float(np.clip(math.exp(v), low, high)) if name != "sensor_delay_s"
@@ -78,7 +88,7 @@ def main() -> None:
         try:
             plant = dataclasses.replace(model, parameters=dataclasses.replace(model.parameters, **values))
             result = table3.evaluate(plant, hhc, controllers=("pid", "ffpi"), only_squares=True,
-                                     closed_loop_factors=factors)
+                                     closed_loop_factors=factors, slew_anti_windup=args.slew_anti_windup)
             values.update({f"{name}_tau_c_over_theta": value for name, value in factors.items()})
         except ValueError:
             return 1e3
@@ -104,7 +114,7 @@ def main() -> None:
         with open(args.out, "w", encoding="utf-8") as stream:
             json.dump({"loss": best[0], "start_loss": history[0][0], "evaluations": len(history),
                        "values": best[1], "nominal": {name: getattr(load_actuator_parameters().values, name)
-                                                      for name in FITTED}}, stream, indent=2)
+                                                      for name in names}}, stream, indent=2)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ over the paper's four kinds of reference and returns the 27 cells (9 metrics x 3
 controllers). HHC tables are identified from the plant's own 0.1/0.5/1 Hz sweeps (the
 paper's procedure); PID and FF-PI gains come from a tuning procedure (``tuning``):
 ``"simc"`` (a step test on the noisy plant and SIMC rules, what a lab does on a rig) or
-``"optimised"`` (Nelder-Mead on a training reference's RMSE, :func:`bio2haptic.tuning.tune`).
+``"optimised"`` (Nelder-Mead on a training reference's RMSE, :func:`bio2haptic.tuning.tune`) or
+``"ziegler-nichols"`` (the classical reaction-curve rules on the same step test).
 
 Calibration split (docs/actuator-model.md, "Closed-loop calibration"): the square-wave rows
 of PID and FF-PI (10 cells) calibrate the rig mechanisms; the HHC's square-wave cells and
@@ -26,7 +27,7 @@ from .actuator.plant import ActuatorModel
 from .control.hhc import HHCParameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller
-from .tuning import simc_gains, step_test, tune
+from .tuning import simc_gains, step_test, tune, ziegler_nichols_gains
 
 DT_S = 1e-3
 CONTROLLERS = ("pid", "ffpi", "hhc")
@@ -46,7 +47,7 @@ METRICS = tuple(PAPER)
 TOLERANCE = 0.30  # a cell "matches" within +-30 % of the paper's value
 CALIBRATION = frozenset((metric, name) for metric in METRICS if metric.startswith("square")
                         for name in ("pid", "ffpi"))
-TUNINGS = ("simc", "optimised")
+TUNINGS = ("simc", "optimised", "ziegler-nichols")
 
 
 def square(low, high, plateau_s, cycles, dt_s=DT_S):
@@ -104,6 +105,9 @@ def baseline_gains(plant: ActuatorModel, parameters: HHCParameters, tables, tuni
         factors = closed_loop_factors or {}
         gains = {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
                                   else closed_loop_time_s) for name in ("pid", "ffpi")}
+    elif tuning == "ziegler-nichols":
+        model = step_test(plant)
+        gains = {name: ziegler_nichols_gains(name, model) for name in ("pid", "ffpi")}
     elif tuning == "optimised":
         gains = {name: tune(name, plant, parameters, tables, slew_anti_windup=slew_anti_windup).gains
                  for name in ("pid", "ffpi")}

@@ -1,4 +1,4 @@
-"""Gains of the PID and FF-PI baselines, tuned by optimisation on a training reference.
+"""Gains of the PID and FF-PI baselines: optimised on a training reference, or by rules from a step test.
 
 The training reference (a staircase with ramps) is none of the test references of
 Table III. The cost is the RMSE of the measured torque on it; the search is Nelder–Mead
@@ -120,3 +120,16 @@ def simc_gains(name: str, model: StepModel, *, closed_loop_time_s: float | None 
     ti = min(tau, 4.0 * (tau_c + theta))
     td = theta / 3.0 if name == "pid" else 0.0
     return PIDGains(float(kc), float(ti), float(td))
+
+
+def ziegler_nichols_gains(name: str, model: StepModel) -> PIDGains:
+    """Ziegler–Nichols reaction-curve rules (Ziegler & Nichols 1942, Trans. ASME 64:759) for a FOPDT model.
+
+    PID: Kc = 1.2·τ/(K·θ), Ti = 2θ, Td = θ/2; PI (``ffpi``): Kc = 0.9·τ/(K·θ), Ti = θ/0.3. The
+    classical rule a lab applies to the same step test; it aims at quarter-amplitude decay, so
+    it is far more aggressive than SIMC.
+    """
+    tau, theta = model.time_constant_s, max(model.dead_time_s, 1e-3)
+    if name == "pid":
+        return PIDGains(1.2 * tau / (model.gain_Nmm * theta), 2.0 * theta, 0.5 * theta)
+    return PIDGains(0.9 * tau / (model.gain_Nmm * theta), theta / 0.3)
