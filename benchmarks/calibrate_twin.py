@@ -61,6 +61,8 @@ def main() -> None:
                              "'tuned PID' and FF-PI were tuned is not published")
     parser.add_argument("--runout-max", type=float, default=HIGH[FITTED.index("runout_torque_share")],
                         help="upper bound of the fitted run-out share (a machining tolerance)")
+    parser.add_argument("--noise-max", type=float, default=None,
+                        help="upper bound of both fitted noise RMS values [N mm] (e.g. a sensor's class accuracy)")
     parser.add_argument("--slew-anti-windup", action="store_true",
                         help="the baselines hold their integral while the slew limit holds the command")
     args = parser.parse_args()
@@ -72,7 +74,10 @@ def main() -> None:
     history = []
 
     index = [FITTED.index(name) for name in names]
-    high = [args.runout_max if name == "runout_torque_share" else HIGH[i] for name, i in zip(names, index)]
+    bounds = {"runout_torque_share": args.runout_max}
+    if args.noise_max is not None:
+        bounds.update(sensor_noise_Nmm=args.noise_max, transducer_noise_Nmm=args.noise_max)
+    high = [bounds.get(name, HIGH[i]) for name, i in zip(names, index)]
     fitted = tuple(names) + (TUNING if args.fit_tuning else ())
     start_values = tuple(min(START[i], h) for i, h in zip(index, high)) + (TUNING_START if args.fit_tuning else ())
     low_values = tuple(LOW[i] for i in index) + (TUNING_LOW if args.fit_tuning else ())

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bio2haptic import table3
+from bio2haptic import atomic, table3
 from bio2haptic.actuator.parameters import load_actuator_parameters
 from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
@@ -112,14 +112,18 @@ def figure(result: table3.Table3, path: Path) -> None:
     plt.close(fig)
 
 
-def ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
+def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool) -> None:
     base = load_actuator_model(actuator)
     nominal = load_actuator_parameters("mrf_knob").values
     fitted = ("eddy_time_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm")
     variants = {"calibrated": base}
-    for mechanism in ("flux_inductance", "shaft_ripple", "drive_speed_ripple", "sensor_delay"):
+    for mechanism in ("flux_inductance", "shaft_ripple", "drive_speed_ripple", "sensor_delay", "transducer_noise"):
         if mechanism in base.mechanisms:
             variants[f"-{mechanism}"] = dataclasses.replace(base, mechanisms=base.mechanisms - {mechanism})
+    if "transducer_noise" not in base.mechanisms:  # the bridge's noise ahead of the filter, 1.5 N mm, on top
+        variants["+transducer_noise 1.5"] = dataclasses.replace(
+            base, mechanisms=base.mechanisms | {"transducer_noise"},
+            parameters=dataclasses.replace(base.parameters, transducer_noise_Nmm=1.5))
     if "flux_inductance" in base.mechanisms:  # the earlier twin: a constant inductance and a fitted 64.7 ms field lag
         variants["-flux_ind., lag 64.7ms"] = dataclasses.replace(
             base, mechanisms=base.mechanisms - {"flux_inductance"},
@@ -128,7 +132,11 @@ def ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
         variants[f"nominal {name}"] = dataclasses.replace(
             base, parameters=dataclasses.replace(base.parameters, **{name: getattr(nominal, name)}))
     variants["nominal knob"] = load_actuator_model("mrf_knob")
-    results = {label: table3.evaluate(plant, hhc, seed=seed, tuning=tuning) for label, plant in variants.items()}
+    results = {label: table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup)
+               for label, plant in variants.items()}
+    # the baselines' implementation: conditional integration against the slew limit switched the other way
+    results["slew anti-windup " + ("off" if slew_anti_windup else "on")] = table3.evaluate(
+        base, hhc, seed=seed, tuning=tuning, slew_anti_windup=not slew_anti_windup)
     print("\nAblation: each rig mechanism or fitted value of the calibrated set reverted in turn")
     header = f"{'cell':<46}" + "".join(f"{label[:18]:>19}" for label in results) + f"{'paper':>9}"
     print(header)
@@ -143,7 +151,7 @@ def ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
               f"sign {s.sign_matches}/9, response times {s.response_times_within}/3")
 
 
-def hhc_ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
+def hhc_ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool = False) -> None:
     plant = load_actuator_model(actuator)
     variants = {
         "Table II": hhc,
@@ -158,7 +166,7 @@ def hhc_ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
         # sinusoid; the quasi-steady gate kappa_T*eps_T tightens with it
         "eps_T per second": dataclasses.replace(hhc, branch_deadband_Nmm=hhc.branch_deadband_Nmm * hhc.sample_time_s),
     }
-    reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning)
+    reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup)
     print("\nHHC layer ablation (Algorithm 1 with one layer changed; PID of the same run for the sign)")
     print(f"{'metric':<40}" + "".join(f"{label[:22]:>23}" for label in variants) + f"{'PID':>9}{'paper HHC':>10}")
     rows = {label: table3.evaluate(plant, hhc, seed=seed, gains=reference.gains, controllers=("hhc",),
@@ -174,7 +182,7 @@ def hhc_ablation(actuator: str, hhc, seed: int, tuning: str) -> None:
               f" sign vs PID {s.sign_matches}/9")
 
 
-def sensitivity(actuator: str, hhc, seed: int) -> None:
+def sensitivity(actuator: str, hhc, seed: int, slew_anti_windup: bool) -> None:
     plant = load_actuator_model(actuator)
     from bio2haptic.tuning import step_test
 
@@ -184,13 +192,15 @@ def sensitivity(actuator: str, hhc, seed: int) -> None:
     theta = max(model.dead_time_s, 1e-3)
     results = {}
     for factor in (0.5, 1.0, 2.0, 4.0):
-        results[factor] = table3.evaluate(plant, hhc, seed=seed, closed_loop_time_s=factor * theta)
-    results["optimised"] = table3.evaluate(plant, hhc, seed=seed, tuning="optimised")
-    print(f"{'cell':<46}" + "".join(f"{str(k):>12}" for k in results) + f"{'paper':>9}")
+        results[factor] = table3.evaluate(plant, hhc, seed=seed, closed_loop_time_s=factor * theta,
+                                          slew_anti_windup=slew_anti_windup)
+    for tuning in ("optimised", "ziegler-nichols"):
+        results[tuning] = table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup)
+    print(f"{'cell':<46}" + "".join(f"{str(k)[:15]:>16}" for k in results) + f"{'paper':>9}")
     for metric in table3.METRICS:
         for name in ("pid", "ffpi"):
             print(f"{metric.split(' [')[0] + ' ' + table3.LABELS[name]:<46}"
-                  + "".join(f"{r.cells[(metric, name)]:12.3f}" for r in results.values())
+                  + "".join(f"{r.cells[(metric, name)]:16.3f}" for r in results.values())
                   + f"{table3.paper(metric, name):9.3f}")
     for key, result in results.items():
         s = table3.score(result.cells)
@@ -214,6 +224,8 @@ def main() -> None:
     parser.add_argument("--ablation", action="store_true")
     parser.add_argument("--hhc-ablation", action="store_true")
     parser.add_argument("--sensitivity", action="store_true")
+    parser.add_argument("--slew-anti-windup", action="store_true",
+                        help="the baselines also hold their integral while the slew limit holds the command")
     args = parser.parse_args()
     started = time.perf_counter()
     tuning = args.tuning or ("optimised" if args.actuator == "mrf_knob" else "simc")
@@ -222,9 +234,10 @@ def main() -> None:
         plant = load_actuator_model(args.actuator)
     except (ParameterError, OSError) as error:
         _fail(error)
-    result = table3.evaluate(plant, hhc, seed=args.seed, tuning=tuning)
+    result = table3.evaluate(plant, hhc, seed=args.seed, tuning=tuning, slew_anti_windup=args.slew_anti_windup)
     print(f"Table III on the twin ({args.actuator}, {plant.pwm_frequency_Hz:g} Hz PWM, shaft at "
-          f"{plant.parameters.drive_speed_rad_s:.3g} rad/s, seed {args.seed}, baselines tuned: {tuning}) "
+          f"{plant.parameters.drive_speed_rad_s:.3g} rad/s, seed {args.seed}, baselines tuned: {tuning}"
+          f"{', slew anti-windup' if args.slew_anti_windup else ''}) "
           f"vs the seed paper's rig; * = within +-30 %")
     print_group(result, "Calibration cells (fitted by benchmarks/calibrate_twin.py)",
                 lambda key: key in table3.CALIBRATION)
@@ -241,18 +254,20 @@ def main() -> None:
     for name, value in result.gains.items():
         print(f"  {name}: Kp = {value.proportional_per_Nmm:.4g} /(N mm), Ti = {value.integral_time_s:.4g} s, "
               f"Td = {value.derivative_time_s:.4g} s")
-    if args.json:
-        args.json.write_text(json.dumps(as_json(result, args.actuator), indent=2))
-        print(f"wrote {args.json}")
-    if args.figure:
-        figure(result, args.figure)
-        print(f"wrote {args.figure}")
+    with atomic.outputs() as staging:  # both files or neither
+        if args.json:
+            staging.file(args.json).write_text(json.dumps(as_json(result, args.actuator), indent=2))
+        if args.figure:
+            figure(result, staging.file(args.figure))
+    for path in (args.json, args.figure):
+        if path:
+            print(f"wrote {path}")
     if args.ablation:
-        ablation(args.actuator, hhc, args.seed, tuning)
+        ablation(args.actuator, hhc, args.seed, tuning, args.slew_anti_windup)
     if args.hhc_ablation:
-        hhc_ablation(args.actuator, hhc, args.seed, tuning)
+        hhc_ablation(args.actuator, hhc, args.seed, tuning, args.slew_anti_windup)
     if args.sensitivity:
-        sensitivity(args.actuator, hhc, args.seed)
+        sensitivity(args.actuator, hhc, args.seed, args.slew_anti_windup)
     print(f"\nwall time {time.perf_counter() - started:.1f} s")
 
 

@@ -58,3 +58,30 @@ def test_the_baselines_integral_holds_only_while_the_slew_limit_holds_the_comman
         # a small error the slew step covers: both integrate
         new_state, _ = baselines.pid_step(state, (12.0, 10.0), p, gains, None, PythonMath)
         assert new_state[baselines.STATE.index("integral_Nmm")] > 0.0
+
+
+def test_ziegler_nichols_reaction_curve_rules():
+    from bio2haptic.tuning import StepModel, simc_gains, ziegler_nichols_gains
+
+    model = StepModel(400.0, 0.06, 0.006)
+    pid, pi = ziegler_nichols_gains("pid", model), ziegler_nichols_gains("ffpi", model)
+    assert pid.proportional_per_Nmm == pytest.approx(1.2 * 0.06 / (400.0 * 0.006))
+    assert (pid.integral_time_s, pid.derivative_time_s) == pytest.approx((0.012, 0.003))
+    assert pi.proportional_per_Nmm == pytest.approx(0.9 * 0.06 / (400.0 * 0.006))
+    assert pi.integral_time_s == pytest.approx(0.02) and pi.derivative_time_s == 0.0
+    # the classical rule is the more aggressive one: 2.4 times SIMC's gain (tau_c = theta) and a quarter of its Ti (8 theta here)
+    simc = simc_gains("pid", model)
+    assert pid.proportional_per_Nmm / simc.proportional_per_Nmm == pytest.approx(2.4)
+    assert pid.integral_time_s / simc.integral_time_s == pytest.approx(0.25)
+
+
+def test_table3_passes_the_anti_windup_choice_to_both_baselines():
+    from bio2haptic import table3
+    from bio2haptic.actuator.plant import load_actuator_model
+
+    plant = load_actuator_model("mrf_knob_calibrated")
+    for choice in (False, True):
+        gains = table3.baseline_gains(plant, None, None, "ziegler-nichols", slew_anti_windup=choice)
+        assert {g.slew_anti_windup for g in gains.values()} == {choice}
+    with pytest.raises(ValueError, match="tuning must be one of"):
+        table3.baseline_gains(plant, None, None, "by hand")
