@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from bio2haptic import atomic, table3
-from bio2haptic.actuator.parameters import load_actuator_parameters
+from bio2haptic.actuator.parameters import load_actuator_parameters, load_baseline_setup
 from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
 from kernel.validation import ParameterError
@@ -58,10 +58,10 @@ def summary(result: table3.Table3) -> str:
             f"{s.sign_matches}/{s.sign_rows} rows; response times within +-30 %: {s.response_times_within}/3")
 
 
-def as_json(result: table3.Table3, actuator: str) -> dict:
+def as_json(result: table3.Table3, actuator: str, baselines: dict) -> dict:
     s = table3.score(result.cells)
     return {
-        "actuator": actuator, "seed": result.seed, "tuning": result.tuning,
+        "actuator": actuator, "seed": result.seed, "tuning": result.tuning, "baselines": baselines,
         "gains": {name: dataclasses.asdict(gains) for name, gains in result.gains.items()},
         "cells": [{"metric": metric, "controller": name, "twin": result.cells[(metric, name)],
                    "paper": table3.paper(metric, name), "calibration": (metric, name) in table3.CALIBRATION,
@@ -112,7 +112,7 @@ def figure(result: table3.Table3, path: Path) -> None:
     plt.close(fig)
 
 
-def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool) -> None:
+def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool, factors: dict | None) -> None:
     base = load_actuator_model(actuator)
     nominal = load_actuator_parameters("mrf_knob").values
     fitted = ("eddy_time_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm")
@@ -132,11 +132,15 @@ def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool)
         variants[f"nominal {name}"] = dataclasses.replace(
             base, parameters=dataclasses.replace(base.parameters, **{name: getattr(nominal, name)}))
     variants["nominal knob"] = load_actuator_model("mrf_knob")
-    results = {label: table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup)
+    results = {label: table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup,
+                                      closed_loop_factors=None if label == "nominal knob" else factors)
                for label, plant in variants.items()}
     # the baselines' implementation: conditional integration against the slew limit switched the other way
     results["slew anti-windup " + ("off" if slew_anti_windup else "on")] = table3.evaluate(
-        base, hhc, seed=seed, tuning=tuning, slew_anti_windup=not slew_anti_windup)
+        base, hhc, seed=seed, tuning=tuning, slew_anti_windup=not slew_anti_windup, closed_loop_factors=factors)
+    if factors:  # the baselines tuned by SIMC's own tau_c = theta instead of the set's identified factors
+        results["SIMC tau_c = theta"] = table3.evaluate(base, hhc, seed=seed, tuning=tuning,
+                                                        slew_anti_windup=slew_anti_windup)
     print("\nAblation: each rig mechanism or fitted value of the calibrated set reverted in turn")
     header = f"{'cell':<46}" + "".join(f"{label[:18]:>19}" for label in results) + f"{'paper':>9}"
     print(header)
@@ -151,7 +155,7 @@ def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool)
               f"sign {s.sign_matches}/9, response times {s.response_times_within}/3")
 
 
-def hhc_ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool = False) -> None:
+def hhc_ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool, factors: dict | None) -> None:
     plant = load_actuator_model(actuator)
     variants = {
         "Table II": hhc,
@@ -166,7 +170,8 @@ def hhc_ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: b
         # sinusoid; the quasi-steady gate kappa_T*eps_T tightens with it
         "eps_T per second": dataclasses.replace(hhc, branch_deadband_Nmm=hhc.branch_deadband_Nmm * hhc.sample_time_s),
     }
-    reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup)
+    reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup,
+                                closed_loop_factors=factors)
     print("\nHHC layer ablation (Algorithm 1 with one layer changed; PID of the same run for the sign)")
     print(f"{'metric':<40}" + "".join(f"{label[:22]:>23}" for label in variants) + f"{'PID':>9}{'paper HHC':>10}")
     rows = {label: table3.evaluate(plant, hhc, seed=seed, gains=reference.gains, controllers=("hhc",),
@@ -232,12 +237,17 @@ def main() -> None:
     hhc = load_hhc_parameters().values
     try:  # a missing or out-of-range parameter set: one line and exit code 2, as the CLI does
         plant = load_actuator_model(args.actuator)
+        setup = load_baseline_setup(args.actuator)  # how the rig's baselines were run, if the set says
     except (ParameterError, OSError) as error:
         _fail(error)
-    result = table3.evaluate(plant, hhc, seed=args.seed, tuning=tuning, slew_anti_windup=args.slew_anti_windup)
+    slew = args.slew_anti_windup or setup.get("slew_anti_windup", False)
+    factors = setup.get("closed_loop_factors") if tuning == "simc" else None
+    result = table3.evaluate(plant, hhc, seed=args.seed, tuning=tuning, slew_anti_windup=slew,
+                             closed_loop_factors=factors)
     print(f"Table III on the twin ({args.actuator}, {plant.pwm_frequency_Hz:g} Hz PWM, shaft at "
           f"{plant.parameters.drive_speed_rad_s:.3g} rad/s, seed {args.seed}, baselines tuned: {tuning}"
-          f"{', slew anti-windup' if args.slew_anti_windup else ''}) "
+          f"{', slew anti-windup' if slew else ''}"
+          f"{', tau_c/theta ' + str(factors) if factors else ''}) "
           f"vs the seed paper's rig; * = within +-30 %")
     print_group(result, "Calibration cells (fitted by benchmarks/calibrate_twin.py)",
                 lambda key: key in table3.CALIBRATION)
@@ -256,18 +266,18 @@ def main() -> None:
               f"Td = {value.derivative_time_s:.4g} s")
     with atomic.outputs() as staging:  # both files or neither
         if args.json:
-            staging.file(args.json).write_text(json.dumps(as_json(result, args.actuator), indent=2))
+            staging.file(args.json).write_text(json.dumps(as_json(result, args.actuator, {"closed_loop_factors": factors, "slew_anti_windup": slew}), indent=2))
         if args.figure:
             figure(result, staging.file(args.figure))
     for path in (args.json, args.figure):
         if path:
             print(f"wrote {path}")
     if args.ablation:
-        ablation(args.actuator, hhc, args.seed, tuning, args.slew_anti_windup)
+        ablation(args.actuator, hhc, args.seed, tuning, slew, factors)
     if args.hhc_ablation:
-        hhc_ablation(args.actuator, hhc, args.seed, tuning, args.slew_anti_windup)
+        hhc_ablation(args.actuator, hhc, args.seed, tuning, slew, factors)
     if args.sensitivity:
-        sensitivity(args.actuator, hhc, args.seed, args.slew_anti_windup)
+        sensitivity(args.actuator, hhc, args.seed, slew)
     print(f"\nwall time {time.perf_counter() - started:.1f} s")
 
 

@@ -151,9 +151,14 @@ def test_calibrated_set_is_loadable_by_name_and_the_original_stays(knob):
     assert load_actuator_mechanisms("mrf_knob") is None
     assert load_actuator_model("mrf_knob").mechanisms == DEFAULT_MECHANISMS
     assert load_actuator_model("mrf_knob").parameters == knob
-    # T_min = 8.25 N mm at zero duty also at the rig's 2 Hz, averaged over one revolution (500 periods)
-    run = calibrated.simulate(np.zeros(1000), calibrated.parameters.drive_speed_rad_s, seed=None)
-    assert np.mean(run.T_true_Nmm[-500:]) == pytest.approx(8.25, abs=0.1)
+    # T_min = 8.25 N mm at zero duty also at the rig's 2 Hz, averaged over one revolution (500 periods), but for
+    # the seal ripple a·sin θ: with the drive's speed ω0(1 + s·sin θ) the shaft dwells where sin θ < 0, and the time
+    # average of sin θ is −(1 − √(1 − s²))/s
+    p = calibrated.parameters
+    run = calibrated.simulate(np.zeros(1000), p.drive_speed_rad_s, seed=None)
+    s = p.drive_speed_ripple_share
+    dwell = -p.seal_ripple_Nmm * (1.0 - math.sqrt(1.0 - s * s)) / s
+    assert np.mean(run.T_true_Nmm[-500:]) == pytest.approx(8.25 + dwell, abs=0.05)
 
 
 def test_a_bad_mechanisms_table_is_refused(tmp_path):

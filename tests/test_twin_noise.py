@@ -85,3 +85,36 @@ def test_table3_passes_the_anti_windup_choice_to_both_baselines():
         assert {g.slew_anti_windup for g in gains.values()} == {choice}
     with pytest.raises(ValueError, match="tuning must be one of"):
         table3.baseline_gains(plant, None, None, "by hand")
+
+
+@pytest.mark.parametrize("table, message", [
+    ("[baselines]\npid_tau_c_over_theta = 0.7\nffpi_tau_c_over_theta = 50.0\nslew_anti_windup = true\n", "ffpi_tau_c"),
+    ("[baselines]\npid_tau_c_over_theta = 0.7\nslew_anti_windup = true\n", "must hold exactly"),
+    ("[baselines]\npid_tau_c_over_theta = 0.7\nffpi_tau_c_over_theta = 0.6\nslew_anti_windup = 1\n", "true or false"),
+])
+def test_a_bad_baselines_table_fails_table3_with_one_line(tmp_path, table, message):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bio2haptic.actuator.parameters import ACTUATOR_SETS, load_baseline_setup
+
+    root = Path(__file__).resolve().parents[1]
+    bad = tmp_path / "bad.toml"
+    bad.write_text(table + ACTUATOR_SETS.resolve("mrf_knob").read_text())
+    with pytest.raises(Exception, match=message):
+        load_baseline_setup(bad)
+    done = subprocess.run([sys.executable, str(root / "benchmarks" / "table3.py"), "--actuator", str(bad)],
+                          capture_output=True, text=True, cwd=root, env={"PYTHONPATH": str(root), "PATH": ""},
+                          timeout=120)
+    assert done.returncode == 2 and done.stdout == ""
+    assert len(done.stderr.strip().splitlines()) == 1 and message in done.stderr
+
+
+def test_the_calibrated_set_names_how_the_rigs_baselines_were_run():
+    from bio2haptic.actuator.parameters import load_actuator_parameters, load_baseline_setup
+
+    setup = load_baseline_setup("mrf_knob_calibrated")
+    assert setup["slew_anti_windup"] is True and set(setup["closed_loop_factors"]) == {"pid", "ffpi"}
+    assert load_baseline_setup("mrf_knob") == {}
+    load_actuator_parameters("mrf_knob_calibrated")  # the [baselines] table is no plant value

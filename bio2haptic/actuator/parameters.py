@@ -94,9 +94,15 @@ class ActuatorParameters:
 resolve = ACTUATOR_SETS.resolve
 
 
+# [baselines] of a rig-calibrated set: how the rig's PID and FF-PI were run, identified with the plant
+# (SIMC closed-loop time tau_c as a multiple of the step test's theta; conditional integration on the slew)
+BASELINE_KEYS = {"pid_tau_c_over_theta": (0.1, 10.0), "ffpi_tau_c_over_theta": (0.1, 10.0)}
+
+
 def _read(name_or_path: str | Path) -> tuple[dict, str, tuple[str, ...] | None]:
     """The parsed file, where it came from, and its ``[mechanisms]`` list (None when the file has none)."""
     data, where = ACTUATOR_SETS.read_toml(name_or_path)
+    data.pop("baselines", None)  # read by load_baseline_setup; not a plant value
     if "mechanisms" not in data:
         return data, where, None
     table = data.pop("mechanisms")
@@ -119,3 +125,28 @@ def load_actuator_parameters(name_or_path: str | Path = "mrf_knob") -> Parameter
 def load_actuator_mechanisms(name_or_path: str | Path = "mrf_knob") -> tuple[str, ...] | None:
     """The mechanisms a parameter file switches on (its ``[mechanisms]`` table), or None for the knob's default."""
     return _read(name_or_path)[2]
+
+
+def load_baseline_setup(name_or_path: str | Path = "mrf_knob") -> dict:
+    """A set's ``[baselines]`` table: ``closed_loop_factors`` {"pid": .., "ffpi": ..} and ``slew_anti_windup``.
+
+    Empty for a set without one (SIMC with τ_c = θ, no anti-windup on the slew). A value that is
+    missing, unknown or out of range is a :class:`ParameterError` naming it.
+    """
+    data, where = ACTUATOR_SETS.read_toml(name_or_path)
+    if "baselines" not in data:
+        return {}
+    table = data["baselines"]
+    expected = set(BASELINE_KEYS) | {"slew_anti_windup"}
+    if not isinstance(table, dict) or set(table) != expected:
+        raise ParameterError(f"{where}: [baselines] must hold exactly {', '.join(sorted(expected))}")
+    if not isinstance(table["slew_anti_windup"], bool):
+        raise ParameterError(f"{where}: [baselines] slew_anti_windup must be true or false")
+    factors = {}
+    for key, (low, high) in BASELINE_KEYS.items():
+        value = table[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{where}: [baselines] {key} [-] must be a number in [{low}, {high}], got {value!r}")
+        check_range(f"{where}: [baselines] {key}", float(value), "-", low, high, low_inclusive=True)
+        factors[key.split("_")[0]] = float(value)
+    return {"closed_loop_factors": factors, "slew_anti_windup": table["slew_anti_windup"]}
