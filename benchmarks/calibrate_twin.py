@@ -1,6 +1,10 @@
 """Calibrate the rig mechanisms of the knob's twin on the calibration cells of Table III.
 
     python benchmarks/calibrate_twin.py [--evaluations 150] [--out calibration.json] [--fit-tuning]
+                                        [--slew-anti-windup] [--runout-max 0.05] [--noise-max 1.0]
+
+The committed ``mrf_knob_calibrated`` was fitted with ``--fit-tuning --slew-anti-windup
+--runout-max 0.05 --evaluations 200`` (loss 0.364 -> 0.0182; docs/actuator-model.md).
 
 Calibration cells: the square-wave rows (RMSE, response time, overshoot, undershoot,
 steady-state RMSE) of PID and FF-PI, 10 of the 27 (``bio2haptic.table3.CALIBRATION``). Every
@@ -9,7 +13,12 @@ other cell is held out. The fitted values are the rig's unknowns:
 - ``eddy_time_s`` (the field's lag: eddy currents in the core, field_lag),
 - ``sensor_delay_s`` (the NI 9239's delta-sigma filter delay at its data rate, sensor_delay),
 - ``sensor_bandwidth_Hz`` (the DYN-200's settable digital output filter, sensor_dynamics),
-- ``sensor_noise_Nmm``, ``runout_torque_share``, ``seal_ripple_Nmm`` (shaft_ripple).
+- ``sensor_noise_Nmm``, ``runout_torque_share``, ``seal_ripple_Nmm`` (shaft_ripple),
+- ``transducer_noise_Nmm`` where the set switches ``transducer_noise`` on.
+
+``--runout-max`` and ``--noise-max`` narrow the run-out share and both noise levels to bounds
+known before the fit (a machining tolerance, a sensor's class accuracy); ``--slew-anti-windup``
+runs the baselines with conditional integration against the slew limit.
 
 Fixed before the fit: the drive at the paper's 2 Hz (4π rad/s) with T(α = 0) = 8.25 N·mm,
 the drive's speed ripple, and the baselines' tuning procedure (SIMC from a step test,
@@ -32,7 +41,7 @@ import time
 import numpy as np
 from scipy.optimize import minimize
 
-from bio2haptic import table3
+from bio2haptic import atomic, table3
 from bio2haptic.actuator.parameters import load_actuator_parameters
 from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
@@ -116,7 +125,7 @@ def main() -> None:
         print(f"  {name} = {value:.6g}")
     print(f"wall time {time.perf_counter() - started:.0f} s")
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as stream:
+        with atomic.outputs() as staging, open(staging.file(args.out), "w", encoding="utf-8") as stream:
             json.dump({"loss": best[0], "start_loss": history[0][0], "evaluations": len(history),
                        "values": best[1], "nominal": {name: getattr(load_actuator_parameters().values, name)
                                                       for name in names}}, stream, indent=2)

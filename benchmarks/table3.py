@@ -169,6 +169,8 @@ def hhc_ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: b
         # another reading of Table II: eps_T = 2 N mm per second (2e-3 N mm a sample), so the branch follows a
         # sinusoid; the quasi-steady gate kappa_T*eps_T tightens with it
         "eps_T per second": dataclasses.replace(hhc, branch_deadband_Nmm=hhc.branch_deadband_Nmm * hhc.sample_time_s),
+        # another reading of the residual PI's K_c (0.176 in Table II): three times the percent reading
+        "K_c x 3": dataclasses.replace(hhc, pi_gain_per_Nmm=3.0 * hhc.pi_gain_per_Nmm),
     }
     reference = table3.evaluate(plant, hhc, seed=seed, tuning=tuning, slew_anti_windup=slew_anti_windup,
                                 closed_loop_factors=factors)
