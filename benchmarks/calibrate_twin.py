@@ -72,6 +72,8 @@ def main() -> None:
                         help="upper bound of the fitted run-out share (a machining tolerance)")
     parser.add_argument("--noise-max", type=float, default=None,
                         help="upper bound of both fitted noise RMS values [N mm] (e.g. a sensor's class accuracy)")
+    parser.add_argument("--max", action="append", default=[], metavar="NAME=VALUE",
+                        help="upper bound of one fitted value (repeatable), e.g. seal_ripple_Nmm=4")
     parser.add_argument("--slew-anti-windup", action="store_true",
                         help="the baselines hold their integral while the slew limit holds the command")
     args = parser.parse_args()
@@ -86,6 +88,14 @@ def main() -> None:
     bounds = {"runout_torque_share": args.runout_max}
     if args.noise_max is not None:
         bounds.update(sensor_noise_Nmm=args.noise_max, transducer_noise_Nmm=args.noise_max)
+    for item in args.max:
+        name, _, value = item.partition("=")
+        if name not in FITTED:
+            parser.error(f"--max {item}: {name!r} is not a fitted value ({', '.join(FITTED)})")
+        try:
+            bounds[name] = float(value)
+        except ValueError:
+            parser.error(f"--max {item}: the bound must be a number")
     high = [bounds.get(name, HIGH[i]) for name, i in zip(names, index)]
     fitted = tuple(names) + (TUNING if args.fit_tuning else ())
     start_values = tuple(min(START[i], h) for i, h in zip(index, high)) + (TUNING_START if args.fit_tuning else ())
