@@ -5,7 +5,8 @@ over the paper's four kinds of reference and returns the 27 cells (9 metrics x 3
 controllers). HHC tables are identified from the plant's own 0.1/0.5/1 Hz sweeps (the
 paper's procedure); PID and FF-PI gains come from a tuning procedure (``tuning``):
 ``"simc"`` (a step test on the noisy plant and SIMC rules, what a lab does on a rig) or
-``"optimised"`` (Nelder-Mead on a training reference's RMSE, :func:`bio2haptic.tuning.tune`).
+``"optimised"`` (Nelder-Mead on a training reference's RMSE, :func:`bio2haptic.tuning.tune`) or
+``"ziegler-nichols"`` (the classical reaction-curve rules on the same step test).
 
 Calibration split (docs/actuator-model.md, "Closed-loop calibration"): the square-wave rows
 of PID and FF-PI (10 cells) calibrate the rig mechanisms; the HHC's square-wave cells and
@@ -14,6 +15,7 @@ every sinusoid and biomechanics cell (17) are held out and predicted with nothin
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +28,7 @@ from .control.hhc import HHCParameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller
 from .progress import Progress
-from .tuning import simc_gains, step_test, tune
+from .tuning import simc_gains, step_test, tune, ziegler_nichols_gains
 
 DT_S = 1e-3
 CONTROLLERS = ("pid", "ffpi", "hhc")
@@ -46,7 +48,7 @@ METRICS = tuple(PAPER)
 TOLERANCE = 0.30  # a cell "matches" within +-30 % of the paper's value
 CALIBRATION = frozenset((metric, name) for metric in METRICS if metric.startswith("square")
                         for name in ("pid", "ffpi"))
-TUNINGS = ("simc", "optimised")
+TUNINGS = ("simc", "optimised", "ziegler-nichols")
 
 
 def square(low, high, plateau_s, cycles, dt_s=DT_S):
@@ -107,26 +109,34 @@ class Table3:
 
 
 def baseline_gains(plant: ActuatorModel, parameters: HHCParameters, tables, tuning: str, *,
-                   closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None) -> dict:
+                   closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None,
+                   slew_anti_windup: bool = False) -> dict:
     """PID and FF-PI gains by the named tuning procedure (see the module docstring).
 
     ``closed_loop_factors`` (SIMC only): τ_c of each baseline as a multiple of the step test's θ.
+    ``slew_anti_windup``: the baselines also hold their integral while slew-limited (``PIDGains``).
     """
     if tuning == "simc":
         model = step_test(plant)
         theta = max(model.dead_time_s, 1e-3)
         factors = closed_loop_factors or {}
-        return {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
-                                 else closed_loop_time_s) for name in ("pid", "ffpi")}
-    if tuning == "optimised":
-        return {name: tune(name, plant, parameters, tables).gains for name in ("pid", "ffpi")}
-    raise ValueError(f"tuning must be one of {list(TUNINGS)}, got {tuning!r}")
+        gains = {name: simc_gains(name, model, closed_loop_time_s=factors[name] * theta if name in factors
+                                  else closed_loop_time_s) for name in ("pid", "ffpi")}
+    elif tuning == "ziegler-nichols":
+        model = step_test(plant)
+        gains = {name: ziegler_nichols_gains(name, model) for name in ("pid", "ffpi")}
+    elif tuning == "optimised":
+        gains = {name: tune(name, plant, parameters, tables, slew_anti_windup=slew_anti_windup).gains
+                 for name in ("pid", "ffpi")}
+    else:
+        raise ValueError(f"tuning must be one of {list(TUNINGS)}, got {tuning!r}")
+    return {name: dataclasses.replace(value, slew_anti_windup=slew_anti_windup) for name, value in gains.items()}
 
 
 def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, tuning: str = "simc",
              gains: dict | None = None, controllers=CONTROLLERS, only_squares: bool = False,
              closed_loop_time_s: float | None = None, closed_loop_factors: dict | None = None,
-             hhc_parameters: HHCParameters | None = None) -> Table3:
+             hhc_parameters: HHCParameters | None = None, slew_anti_windup: bool = False) -> Table3:
     """Run the controllers on ``plant`` and compute the Table III cells.
 
     ``only_squares`` runs only the square-wave references (the calibration rows);
@@ -136,7 +146,7 @@ def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, 
                              torque_min_Nmm=parameters.torque_min_Nmm, source="model sweeps")
     if gains is None:
         gains = baseline_gains(plant, parameters, tables, tuning, closed_loop_time_s=closed_loop_time_s,
-                               closed_loop_factors=closed_loop_factors)
+                               closed_loop_factors=closed_loop_factors, slew_anti_windup=slew_anti_windup)
     refs = references(plant.dt_s)
     phases, puncture_s = refs.pop("_phases"), refs.pop("_puncture_s")
     if only_squares:
