@@ -55,8 +55,8 @@ def timed_batch(folder: Path, workers: int) -> dict:
         ready = time.perf_counter()
         warm_s = warm_up(client, "diagnosis")  # diagnose_batch warms up too; then it finds the work done
         warmed, cpu = time.perf_counter(), time.process_time()
-        result = diagnose_batch(folder, folder / f"out_{workers}", client=client, kind="damper",
-                                progress_stream=io.StringIO())
+        result = diagnose_batch(folder, folder / f"out_{workers}", client=client, kind="damper", force=True,
+                                progress_stream=io.StringIO())  # force: a repeat diagnoses again, never reuses
         done, cpu = time.perf_counter(), time.process_time() - cpu
     # cpu: this process's CPU time in the batch (reading, hashing, sending, reports, and the local scheduler)
     return {"start_s": ready - started, "warm_s": warm_s, "work_s": done - warmed, "cpu_s": cpu, "load": load(),
