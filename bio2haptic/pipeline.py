@@ -20,6 +20,7 @@ from kernel.validation import ParameterError
 
 from . import atomic, io, perception, plots
 from .cases import Case
+from .family_axis import FamilyAxis, family_axis
 from .knob import KNOB_ACTUATOR, Knob, check_controller, knob_files, load_knob
 from .progress import Progress
 from .provenance import provenance
@@ -203,11 +204,16 @@ def _write(out_dir: Path, rendering: Rendering) -> None:
 # -- families -------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class Family:
-    """Several renderings compared: their plateaus, the discriminability check and the table."""
+    """Several renderings compared: their plateaus, the discriminability check and the table.
+
+    ``axis`` is the input the members differ in (:func:`~bio2haptic.family_axis.family_axis`),
+    along which the figure places them; the table has a column of its values when it is one number.
+    """
 
     renderings: list
     check: perception.Check
     table: pd.DataFrame
+    axis: FamilyAxis | None = None
     files: tuple[Path, ...] = ()
 
 
@@ -238,7 +244,10 @@ def render_family(cases: list[Case], knob: Knob | None = None, *, controller: st
         "rmse_Nmm": [rendering.report["tracking"]["rmse_Nmm"] for rendering in renderings],
         "verdict": [rendering.report["verdict"] for rendering in renderings],
     })
-    return Family(renderings, check, table)
+    axis = family_axis(cases)
+    if axis.values is not None:
+        table.insert(1, axis.key, axis.values)
+    return Family(renderings, check, table, axis)
 
 
 def shared_scaling(cases: list[Case], mode: str) -> list[Case]:
@@ -273,6 +282,6 @@ def write_family(family: Family, out_dir: Path, *, force: bool = False) -> Famil
             (folder / rendering.case.name).mkdir()
             _write(folder / rendering.case.name, rendering)
         io.write_csv(folder / "family.csv", family.table)
-        plots.family_figure(folder / "family.png", family.renderings, family.check)
+        plots.family_figure(folder / "family.png", family.renderings, family.check, family.axis)
     renderings = [_written(rendering, out_dir / rendering.case.name) for rendering in family.renderings]
     return dataclasses.replace(family, renderings=renderings, files=(out_dir / "family.csv", out_dir / "family.png"))

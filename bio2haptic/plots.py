@@ -37,9 +37,14 @@ def check_figure_path(path: str | Path) -> Path:
     return path
 
 
-def new_figure(rows: int = 1, columns: int = 1, *, figsize, **subplots):
-    """A standalone figure (constrained layout) and its axes, as ``pyplot.subplots`` returns them."""
+def new_figure(rows: int = 1, columns: int = 1, *, figsize, mosaic=None, **subplots):
+    """A standalone figure (constrained layout) and its axes, as ``pyplot.subplots`` returns them.
+
+    With ``mosaic`` (a layout as ``Figure.subplot_mosaic`` takes it) the axes are a dict by label.
+    """
     figure = Figure(figsize=figsize, layout="constrained")
+    if mosaic is not None:
+        return figure, figure.subplot_mosaic(mosaic, **subplots)
     return figure, figure.subplots(rows, columns, **subplots)
 
 
@@ -48,8 +53,8 @@ def line_colours(count: int):
     return colormaps["viridis"](np.linspace(0.0, 0.85, count))
 
 
-def _shade_phases(axis, t, phase) -> list:
-    """Shade the phases of a case along its time axis; returns legend handles."""
+def _shade_phases(axis, t, phase, *, legend: bool = True) -> list:
+    """Shade the phases of a case along its time axis; returns legend handles (none without ``legend``)."""
     handles, seen = [], set()
     phase = np.asarray(phase)
     changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
@@ -59,7 +64,7 @@ def _shade_phases(axis, t, phase) -> list:
         if colour is None:
             continue
         patch = axis.axvspan(t[start], t[end], color=colour, alpha=0.10, lw=0)
-        if phase[start] not in seen:
+        if legend and phase[start] not in seen:
             seen.add(phase[start])
             patch.set_label(phase[start])
             handles.append(patch)
@@ -77,12 +82,89 @@ def _limit_to_bulk(axis, values: np.ndarray, floor: float, unit: str) -> None:
                   f"{peak:.0f} {unit}", transform=axis.transAxes, fontsize=7, va="top", color="tab:red")
 
 
+ZOOM_SHORT_PHASE = 0.05  # a phase under 5 % of the playback is short ...
+ZOOM_SQUEEZED = 0.15  # ... and a run of short phases under 15 % of it is squeezed: it gets a zoom panel
+ZOOM_PAD = 0.10  # a zoom window reaches 10 % of its length into the phases on either side
+
+
+def zoom_windows(t, phase) -> list[tuple[float, float]]:
+    """Time windows [s] of the runs of short phases squeezed into a sliver of the time axis.
+
+    A procedure's needle insertion (seconds) beside its infusion (minutes) takes a few percent of
+    the width; each such run of neighbouring short phases gets its own zoomed panel. Empty when
+    no phase is long or no run of short phases is squeezed (every phase is then legible as it is).
+    """
+    t, phase = np.asarray(t, dtype=float), np.asarray(phase)
+    total = float(t[-1] - t[0])
+    if total <= 0.0:
+        return []
+    changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
+    starts, ends = np.concatenate([[0], changes]), np.concatenate([changes, [phase.size - 1]])
+    short = [(t[end] - t[start]) < ZOOM_SHORT_PHASE * total for start, end in zip(starts, ends)]
+    if all(short):
+        return []
+    runs, current = [], None
+    for start, end, is_short in zip(starts, ends, short):
+        if is_short:
+            current = (current[0] if current else t[start], t[end])
+        elif current:
+            runs.append(current)
+            current = None
+    if current:
+        runs.append(current)
+    windows = []
+    for begin, end in runs:
+        if end - begin < ZOOM_SQUEEZED * total:
+            pad = ZOOM_PAD * (end - begin)
+            windows.append((float(max(t[0], begin - pad)), float(min(t[-1], end + pad))))
+    return windows
+
+
+def _torque_panel(axis, t, run, band, phase) -> None:
+    """Reference, rendered torque and the JND band over ``t``; phases shaded."""
+    axis.fill_between(t, run.T_ref_Nmm - band, run.T_ref_Nmm + band, color="0.85", lw=0, label="± 1 JND (12.7 %)")
+    axis.plot(t, run.T_ref_Nmm, color="k", lw=1.2, label="reference")
+    axis.plot(t, run.T_Nmm, color="tab:blue", lw=0.9, alpha=0.85, label="rendered (sensor)")
+    axis.set_ylabel("torque [N·mm]")
+    axis.grid(alpha=0.3)
+    _shade_phases(axis, t, phase, legend=False)  # the tissue panel's legend names the phases
+
+
+def _zoom_panel(axis, t, run, band, phase, window) -> None:
+    """The torque panel limited to ``window``, each phase named where it begins."""
+    inside = (t >= window[0]) & (t <= window[1])
+    _torque_panel(axis, t[inside], run[inside], band[inside], phase[inside])
+    labels = phase[inside]
+    changes = np.concatenate([[0], np.flatnonzero(labels[1:] != labels[:-1]) + 1])
+    for index in changes:
+        axis.text(t[inside][index], 0.97, f" {labels[index]}", transform=axis.get_xaxis_transform(), rotation=90,
+                  fontsize=6, va="top", ha="left", color="0.3")
+    axis.set_xlim(*window)
+    axis.set_xlabel("playback time [s]")
+    axis.set_title(f"zoom {window[0]:.1f}-{window[1]:.1f} s", fontsize=8)
+
+
 def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
-    """Tissue signal; torque reference vs rendered torque with the JND band; error; phases shaded."""
+    """Tissue signal; torque reference vs rendered torque with the JND band; error; phases shaded.
+
+    Runs of short phases squeezed beside long ones (:func:`zoom_windows`) get a row of zoomed
+    torque panels under the error, one per run.
+    """
     jnd = next((c.values.get("jnd") for c in checks if "jnd" in c.values), None) or 0.127
-    figure, (top, middle, bottom) = new_figure(3, 1, figsize=(8.0, 7.6), sharex=True,
-                                               gridspec_kw={"height_ratios": [1.0, 1.4, 0.8]})
     t = reference.t_s
+    windows = zoom_windows(t, reference.phase)
+    rows = [["tissue"] * max(1, len(windows)), ["torque"] * max(1, len(windows)), ["error"] * max(1, len(windows))]
+    heights = [1.0, 1.4, 0.8]
+    if windows:
+        rows.append([f"zoom{i}" for i in range(len(windows))])
+        heights.append(1.1)
+    figure, axes = new_figure(figsize=(8.0, 7.6 + 2.4 * bool(windows)), mosaic=rows,
+                              gridspec_kw={"height_ratios": heights})
+    top, middle, bottom = axes["tissue"], axes["torque"], axes["error"]
+    top.sharex(bottom)
+    middle.sharex(bottom)
+    top.tick_params(labelbottom=False)
+    middle.tick_params(labelbottom=False)
     force_axis = top
     if tissue.pressure_Pa is not None:
         top.plot(t, np.interp(reference.model_t_s, tissue.t_s, tissue.pressure_Pa) / 1e3, color="tab:red", lw=1.4)
@@ -98,14 +180,13 @@ def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     top.set_title(f"{case.title}{speed}", fontsize=10)
     top.grid(alpha=0.3)
 
-    band = jnd * run.T_ref_Nmm
-    middle.fill_between(t, run.T_ref_Nmm - band, run.T_ref_Nmm + band, color="0.85", lw=0, label="± 1 JND (12.7 %)")
-    middle.plot(t, run.T_ref_Nmm, color="k", lw=1.2, label="reference")
-    middle.plot(t, run.T_Nmm, color="tab:blue", lw=0.9, alpha=0.85, label="rendered (sensor)")
-    middle.set_ylabel("torque [N·mm]")
+    band = jnd * run.T_ref_Nmm.to_numpy()
+    _torque_panel(middle, t, run, band, reference.phase)
     middle.legend(fontsize=8, loc="upper right")
-    middle.grid(alpha=0.3)
-    _shade_phases(middle, t, reference.phase)
+    phase = np.asarray(reference.phase)
+    for index, window in enumerate(windows):
+        middle.axvspan(*window, fill=False, ec="0.4", ls="--", lw=0.8)  # where the zoom panels look
+        _zoom_panel(axes[f"zoom{index}"], t, run, band, phase, window)
 
     error = (run.T_Nmm - run.T_ref_Nmm).to_numpy()
     bottom.plot(t, error, color="tab:blue", lw=0.8)
@@ -120,10 +201,15 @@ def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
     figure.savefig(path, dpi=120, format="png")
 
 
-def family_figure(path: Path, renderings, check) -> None:
-    """References and rendered torques of several cases, and their plateaus against one JND."""
-    figure, (left, right) = new_figure(1, 2, figsize=(10.0, 4.0), gridspec_kw={"width_ratios": [2.2, 1.0]})
-    for rendering, colour in zip(renderings, line_colours(len(renderings))):
+def family_figure(path: Path, renderings, check, axis=None) -> None:
+    """References and rendered torques of several cases; their plateaus and peaks against one JND.
+
+    ``axis`` (a :class:`~bio2haptic.family_axis.FamilyAxis`) places the members along the input
+    they differ in; without one, or when it has no values, they are placed by name.
+    """
+    figure, (left, right) = new_figure(1, 2, figsize=(10.5, 4.2), gridspec_kw={"width_ratios": [2.0, 1.2]})
+    colours = line_colours(len(renderings))
+    for rendering, colour in zip(renderings, colours):
         run = rendering.closed_loop
         left.plot(run.t_s, run.T_ref_Nmm, color=colour, lw=1.2, label=f"{rendering.case.name} reference")
         left.plot(run.t_s, run.T_Nmm, color=colour, lw=0.7, alpha=0.6)
@@ -131,14 +217,38 @@ def family_figure(path: Path, renderings, check) -> None:
     left.set_ylabel("torque [N·mm]")
     left.legend(fontsize=7)
     left.grid(alpha=0.3)
-    levels = check.values["plateaus_Nmm"]
-    names = check.values["cases"]
+
+    names = [rendering.case.name for rendering in renderings]
+    plateaus = np.array([rendering.report["plateau_Nmm"] for rendering in renderings])
+    peaks = np.array([float(np.max(rendering.closed_loop.T_ref_Nmm)) for rendering in renderings])
     jnd = check.values["jnd"]
-    right.errorbar(range(len(levels)), levels, yerr=[jnd * level for level in levels], fmt="o", capsize=4)
-    right.set_xticks(range(len(levels)), names, rotation=30, ha="right", fontsize=7)
-    right.set_ylabel("plateau torque [N·mm] ± 1 JND")
-    right.set_title(f"discriminability: {check.status}", fontsize=9)
-    right.grid(alpha=0.3)
+    by_value = axis is not None and axis.values is not None
+    x = np.asarray(axis.values if by_value else range(len(renderings)), dtype=float)
+    order = np.argsort(x)
+    right.plot(x[order], plateaus[order], color="0.6", lw=0.8)
+    right.errorbar(x, plateaus, yerr=jnd * plateaus, fmt="none", ecolor="0.4", capsize=4, lw=1.0,
+                   label="plateau ± 1 JND")
+    right.scatter(x, plateaus, c=colours, zorder=3, s=28)
+    right.scatter(x, peaks, c=colours, marker="x", zorder=3, s=24, label="peak of the reference")
+    for k in range(len(renderings) - 1):  # each step between neighbouring levels, in JNDs
+        low, high = np.argsort(plateaus)[k], np.argsort(plateaus)[k + 1]
+        right.annotate(f"{check.values['relative_steps'][k] / jnd:.2f} JND",
+                       ((x[low] + x[high]) / 2, (plateaus[low] + plateaus[high]) / 2), fontsize=7,
+                       ha="center", va="bottom", color="tab:red" if check.values["relative_steps"][k] <= jnd else "tab:green",
+                       textcoords="offset points", xytext=(0, 6))
+    if by_value:
+        if axis.log:
+            right.set_xscale("log")
+        for xi, yi, name in zip(x, plateaus, names):
+            right.annotate(name, (xi, yi), fontsize=6, textcoords="offset points", xytext=(4, -10), color="0.3")
+        right.set_xlabel(axis.label)
+        right.margins(x=0.15)
+    else:
+        right.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
+    right.set_ylabel("torque [N·mm]")
+    right.set_title(f"discriminability: {check.status}" + (f"\n{axis.reason}" if axis is not None else ""), fontsize=8)
+    right.legend(fontsize=7, loc="best")
+    right.grid(alpha=0.3, which="both")
     figure.savefig(path, dpi=120, format="png")
 
 
