@@ -91,8 +91,8 @@ def zoom_windows(t, phase) -> list[tuple[float, float]]:
     """Time windows [s] of the runs of short phases squeezed into a sliver of the time axis.
 
     A procedure's needle insertion (seconds) beside its infusion (minutes) takes a few percent of
-    the width; each such run of neighbouring short phases gets its own zoomed panel. Empty when
-    no phase is long or no run of short phases is squeezed (every phase is then legible as it is).
+    the width; each run of two or more neighbouring short phases in such a sliver gets its own
+    zoomed panel. A lone short phase (a needle's puncture) reads as the spike it is and gets none.
     """
     t, phase = np.asarray(t, dtype=float), np.asarray(phase)
     total = float(t[-1] - t[0])
@@ -100,21 +100,18 @@ def zoom_windows(t, phase) -> list[tuple[float, float]]:
         return []
     changes = np.flatnonzero(phase[1:] != phase[:-1]) + 1
     starts, ends = np.concatenate([[0], changes]), np.concatenate([changes, [phase.size - 1]])
-    short = [(t[end] - t[start]) < ZOOM_SHORT_PHASE * total for start, end in zip(starts, ends)]
-    if all(short):
-        return []
-    runs, current = [], None
-    for start, end, is_short in zip(starts, ends, short):
-        if is_short:
-            current = (current[0] if current else t[start], t[end])
-        elif current:
-            runs.append(current)
-            current = None
-    if current:
+    runs, current = [], []  # runs of neighbouring short phases, as [(begin, end), ...]
+    for start, end in zip(starts, ends):
+        if t[end] - t[start] < ZOOM_SHORT_PHASE * total:
+            current.append((t[start], t[end]))
+            continue
         runs.append(current)
+        current = []
+    runs.append(current)
     windows = []
-    for begin, end in runs:
-        if end - begin < ZOOM_SQUEEZED * total:
+    for run in runs:
+        begin, end = (run[0][0], run[-1][1]) if run else (0.0, 0.0)
+        if len(run) >= 2 and end - begin < ZOOM_SQUEEZED * total:
             pad = ZOOM_PAD * (end - begin)
             windows.append((float(max(t[0], begin - pad)), float(min(t[-1], end + pad))))
     return windows

@@ -55,6 +55,7 @@ def test_the_papers_three_flows_are_not_discriminable_with_a_physical_gain(tmp_p
     family = pd.read_csv(tmp_path / "family.csv")
     steps = family.plateau_Nmm.diff().dropna() / family.plateau_Nmm.iloc[:-1].to_numpy()
     assert (steps > 0).all() and (steps < 0.127).all()  # ordered, but each step below one torque JND
+    assert family["flow.Q_peak_m3_s"].tolist() == [5e-11, 1e-10, 1.5e-10]  # the input the figure plots along
     assert "family          fail" in capsys.readouterr().out
 
 

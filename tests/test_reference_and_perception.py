@@ -81,6 +81,7 @@ def test_a_shared_log_scaling_makes_the_papers_family_discriminable():
     physical = pipeline.render_family(family)
     shared = pipeline.render_family(family, scaling="log")
     assert physical.check.status == "fail" and shared.check.status == "pass"
+    assert physical.axis.key == shared.axis.key == "flow.Q_peak_m3_s"  # a shared scaling is the same for all
     assert list(shared.table["plateau_Nmm"]) == sorted(shared.table["plateau_Nmm"])  # the order is kept
     assert min(shared.check.values["relative_steps"]) >= shared.check.values["jnd"]
     ranges = {rendering.reference.scaling.signal_range for rendering in shared.renderings}
