@@ -221,17 +221,18 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
     jnd = check.values["jnd"]
     by_value = axis is not None and axis.values is not None
     x = np.asarray(axis.values if by_value else range(len(renderings)), dtype=float)
-    order = np.argsort(x)
-    right.plot(x[order], plateaus[order], color="0.6", lw=0.8)
+    if by_value:  # a trend only along a number; names have no order to draw a line through
+        order = np.argsort(x)
+        right.plot(x[order], plateaus[order], color="0.6", lw=0.8)
     right.errorbar(x, plateaus, yerr=jnd * plateaus, fmt="none", ecolor="0.4", capsize=4, lw=1.0,
                    label="plateau ± 1 JND")
     right.scatter(x, plateaus, c=colours, zorder=3, s=28)
     right.scatter(x, peaks, c=colours, marker="x", zorder=3, s=24, label="peak of the reference")
-    for k in range(len(renderings) - 1):  # each step between neighbouring levels, in JNDs
-        low, high = np.argsort(plateaus)[k], np.argsort(plateaus)[k + 1]
-        right.annotate(f"{check.values['relative_steps'][k] / jnd:.2f} JND",
-                       ((x[low] + x[high]) / 2, (plateaus[low] + plateaus[high]) / 2), fontsize=7,
-                       ha="center", va="bottom", color="tab:red" if check.values["relative_steps"][k] <= jnd else "tab:green",
+    levels = np.argsort(plateaus)
+    for k, step in enumerate(check.values["relative_steps"]):  # each step between neighbouring levels, in JNDs
+        low, high = levels[k], levels[k + 1]
+        right.annotate(f"{step / jnd:.2f} JND", ((x[low] + x[high]) / 2, (plateaus[low] + plateaus[high]) / 2),
+                       fontsize=7, ha="center", va="bottom", color="tab:green" if step > jnd else "tab:red",
                        textcoords="offset points", xytext=(0, 6))
     if by_value:
         if axis.log:
@@ -243,7 +244,8 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
     else:
         right.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
     right.set_ylabel("torque [N·mm]")
-    right.set_title(f"discriminability: {check.status}" + (f"\n{axis.reason}" if axis is not None else ""), fontsize=8)
+    reason = f"\n{axis.reason}" if axis is not None else ""
+    right.set_title(f"discriminability: {check.status}{reason}", fontsize=8)
     right.legend(fontsize=7, loc="best")
     right.grid(alpha=0.3, which="both")
     figure.savefig(path, dpi=120, format="png")
