@@ -1,7 +1,6 @@
 """Every public function and class has a docstring: the packages' exports and the public modules' names.
 
 Read from the source (ast), so a dataclass's generated ``__doc__`` does not count as one.
-``bio2haptic/rig/`` and ``bio2haptic/console/`` are not covered yet (19 and 15 names without one).
 """
 
 import ast
@@ -13,16 +12,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS = ("kernel", "tissue_models", "bio2haptic")
-NOT_COVERED = ("bio2haptic/rig", "bio2haptic/console")
-PACKAGES = ("bio2haptic", "tissue_models", "bio2haptic.diagnose", "bio2haptic.actuator")
+PACKAGES = ("bio2haptic", "tissue_models", "bio2haptic.diagnose", "bio2haptic.actuator",
+            "bio2haptic.rig")
 
 
 def _public_modules():
     for floor in FLOORS:
         for path in sorted((ROOT / floor).rglob("*.py")):
             relative = path.relative_to(ROOT).as_posix()
-            if relative.startswith(NOT_COVERED):
-                continue
             if any(part.startswith("_") and part != "__init__.py" for part in path.relative_to(ROOT).parts):
                 continue
             yield relative, ast.parse(path.read_text(encoding="utf-8"))
@@ -41,7 +38,7 @@ def test_every_public_module_has_a_docstring():
 
 def test_every_public_function_and_class_has_a_docstring():
     modules = list(_public_modules())
-    assert len(modules) > 60  # 76 when this was written
+    assert len(modules) > 80  # 105 with the rig and console packages
     missing = {name: gaps for name, tree in modules if (gaps := _undocumented(tree))}
     assert missing == {}
 

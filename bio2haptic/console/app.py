@@ -23,6 +23,19 @@ from .runner import StreamRunner
 
 @dataclass
 class Settings:
+    """What every page of one console shares.
+
+    Attributes
+    ----------
+    out_dir : Path
+        Folder for recordings, renderings, diagnoses and uploaded cases.
+    rig_url : str
+        The rig address the page offers first, ``udp://HOST:PORT`` (editable on the page).
+    runner : StreamRunner
+        The one stream runner of the console (one stream at a time).
+    figures : FigureCache
+        The library's figures, drawn once in one worker thread for every page.
+    """
     out_dir: Path  # recordings, renderings, diagnoses and uploaded cases go here
     rig_url: str  # the rig the page offers (it can be edited there)
     runner: StreamRunner
@@ -30,6 +43,19 @@ class Settings:
 
 
 def build(doc, settings: Settings) -> None:
+    """Fill one browser page's Bokeh document with the four tabs.
+
+    Parameters
+    ----------
+    doc : bokeh.document.Document
+        The page's document (one per browser session).
+    settings : Settings
+        What the console's pages share.
+
+    Notes
+    -----
+    A page that closes, or goes silent, stops the stream it started.
+    """
     runner = settings.runner
     tabs = Tabs(name="tabs")
 

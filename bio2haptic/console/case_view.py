@@ -72,6 +72,22 @@ def parameter_rows(case: Case) -> list[tuple[str, str, str, str]]:
 
 
 def html_table(header: tuple[str, ...], rows, colour_column: int | None = None) -> str:
+    """An HTML table of ``rows`` under ``header``, every cell escaped.
+
+    Parameters
+    ----------
+    header : tuple of str
+        The column titles.
+    rows : iterable of sequences
+        One sequence of cell values per row (shown with ``str``).
+    colour_column : int or None
+        Index of a column whose ``pass``/``warn``/``fail`` cells are coloured; None colours none.
+
+    Returns
+    -------
+    str
+        The ``<table>`` element.
+    """
     def cell(index, text):
         colour = STATUS_COLOURS.get(text) if index == colour_column else None
         style = f' style="color:{colour};font-weight:bold"' if colour else ""
@@ -83,17 +99,56 @@ def html_table(header: tuple[str, ...], rows, colour_column: int | None = None) 
 
 
 def checks_html(checks) -> str:
+    """The checks of a rendering as a table of status, name and message.
+
+    Parameters
+    ----------
+    checks : iterable of Check or dict
+        Check objects, or their dicts as read back from ``report.json``.
+
+    Returns
+    -------
+    str
+        The ``<table>`` element, statuses coloured.
+    """
     rows = [(c["status"], c["name"], c["message"]) if isinstance(c, dict) else (c.status, c.name, c.message)
             for c in checks]
     return html_table(("status", "check", "message"), rows, colour_column=0)
 
 
 def png_html(path: Path, width: int = 900) -> str:
+    """A PNG file embedded in an ``<img>`` element as base64 data.
+
+    Parameters
+    ----------
+    path : Path
+        The PNG file.
+    width : int
+        Display width [px].
+
+    Returns
+    -------
+    str
+        The ``<img>`` element.
+    """
     data = base64.b64encode(Path(path).read_bytes()).decode()
     return f'<img src="data:image/png;base64,{data}" width="{width}">'
 
 
 def reference_figure(reference):
+    """The torque reference [N mm] and the tissue signal (second axis, its own unit) against playback time.
+
+    Parameters
+    ----------
+    reference : Reference
+        A prepared reference (``pipeline.prepare_reference``): ``t_s``, ``torque_Nmm``, ``signal``
+        and its scaling's unit.
+
+    Returns
+    -------
+    bokeh.plotting.figure
+        The plot, drawn from at most ``PLOT_POINTS`` samples.
+    """
     every = max(1, reference.t_s.size // PLOT_POINTS)
     t = reference.t_s[::every]
     plot = figure(height=300, width=1100, title="torque reference and tissue signal", x_axis_label="playback t [s]",
@@ -109,6 +164,21 @@ def reference_figure(reference):
 
 
 class CaseView:
+    """The Case tab: one case's parameters, reference and checks, and the render, play and stream buttons.
+
+    Parameters
+    ----------
+    doc : bokeh.document.Document
+        The page's document.
+    out_dir : Path
+        Folder the renderings, plays and recordings are written to.
+    runner : StreamRunner
+        The console's stream runner.
+    rig_url : str
+        The rig address shown first, ``udp://HOST:PORT``.
+    streaming_started : callable
+        Called with no arguments once a stream has started (the page switches to the Live tab).
+    """
     def __init__(self, doc, out_dir: Path, runner, rig_url: str, streaming_started):
         self.doc, self.out_dir, self.runner, self.streaming_started = doc, out_dir, runner, streaming_started
         self.case: Case | None = None

@@ -30,6 +30,19 @@ ALL = "(all)"
 
 
 def case_tags(case: Case) -> list[str]:
+    """The tags a case is filtered by in the Library tab.
+
+    Parameters
+    ----------
+    case : Case
+        A loaded case.
+
+    Returns
+    -------
+    list of str
+        Its kind, ``family:``, ``controller:`` and ``scaling:`` tags, its parameter sets and
+        ``interactive`` when it has an interactive section.
+    """
     tags = [case.kind, f"family:{case.name.split('_')[0]}", f"controller:{case.controller}",
             f"scaling:{case.scaling.get('mode', 'physical')}"]
     if case.kind != "needle":
@@ -42,6 +55,13 @@ def case_tags(case: Case) -> list[str]:
 
 
 def load_library() -> list[Case]:
+    """Every case of the shipped library, loaded and checked.
+
+    Returns
+    -------
+    list of Case
+        The cases in the library's order.
+    """
     return [load_case(name) for name in check_library()]
 
 
@@ -67,6 +87,19 @@ def load_upload(filename: str, content_base64: str, keep_dir: Path) -> Case:
 
 
 class LibraryView:
+    """The Library tab: the case table with kind, tag and text filters, each case's figure, and uploads.
+
+    Parameters
+    ----------
+    doc : bokeh.document.Document
+        The page's document.
+    open_case : callable
+        Called with the chosen ``Case`` to show it in the Case tab.
+    upload_dir : Path
+        Folder an uploaded case file is kept in once it loads.
+    figures : FigureCache
+        The library's figures, shared by every page.
+    """
     def __init__(self, doc, open_case, upload_dir: Path, figures: FigureCache):
         self.doc, self.open_case, self.upload_dir, self.figures = doc, open_case, upload_dir, figures
         self.cases = load_library()

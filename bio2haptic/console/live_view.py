@@ -25,6 +25,19 @@ PERIOD_S = 1e-3
 
 
 class LiveView:
+    """The Live tab: torque reference and measured torque [N mm], duty, tissue signal, rig status and STOP.
+
+    Parameters
+    ----------
+    doc : bokeh.document.Document
+        The page's document; it refreshes the plots every ``REFRESH_MS`` ms.
+    runner : StreamRunner
+        The console's stream runner (STOP goes to it).
+    stream_finished : callable
+        Called with no arguments when the shown stream ends (the Recordings tab refreshes).
+    heartbeat : Heartbeat
+        The page's heartbeat; a refresh waits while the page is behind.
+    """
     def __init__(self, doc, runner, stream_finished, heartbeat):
         self.doc, self.runner, self.stream_finished, self.heartbeat = doc, runner, stream_finished, heartbeat
         self.live = None

@@ -37,6 +37,18 @@ def recordings(folder: Path) -> list[dict]:
 
 
 def diagnose_recording(path: Path) -> tuple[object, list[Path]]:
+    """Diagnose one rig recording as the ``actuator`` kind and write its JSON and figure beside it.
+
+    Parameters
+    ----------
+    path : Path
+        A recording with ``t_s``, ``T_ref_Nmm``, ``T_Nmm`` and ``alpha`` columns.
+
+    Returns
+    -------
+    tuple
+        The ``Diagnosis`` and the written paths (``diagnose_STEM.json``, ``diagnose_STEM.png``).
+    """
     from ..diagnose.report import diagnosis_provenance, run_diagnosis, write_outputs
 
     d = run_diagnosis(path, kind=KIND)
@@ -46,6 +58,15 @@ def diagnose_recording(path: Path) -> tuple[object, list[Path]]:
 
 
 class RecordingsView:
+    """The Recordings tab: the finished streams of a folder with their summaries, and a Diagnose button.
+
+    Parameters
+    ----------
+    doc : bokeh.document.Document
+        The page's document.
+    folder : Path
+        Folder the console's recordings (``*.csv`` with a ``.json`` summary) are written to.
+    """
     COLUMNS = ("file", "case", "started", "received", "rmse", "stopped", "diagnosed")
 
     def __init__(self, doc, folder: Path):

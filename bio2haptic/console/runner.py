@@ -124,6 +124,18 @@ def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
 
 
 class StreamRunner:
+    """Runs at most one stream at a time in a child process and collects its decimated telemetry.
+
+    Parameters
+    ----------
+    key : bytes or None
+        The rig's pre-shared key; None refuses every stream with ``key_problem``.
+    key_problem : str
+        Why there is no key, told when a stream is asked for.
+    page_silence_s : float or None
+        A stream whose page has not answered for this long [s] is stopped; None: no page watches
+        (a stream started from code).
+    """
     def __init__(self, key: bytes | None, key_problem: str = "", page_silence_s: float | None = PAGE_SILENCE_S):
         self.key, self.key_problem = key, key_problem
         self.page_silence_s = page_silence_s  # None: no page watches (a stream started from code)

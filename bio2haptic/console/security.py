@@ -39,6 +39,13 @@ def is_loopback(host: str) -> bool:
 
 
 def new_token() -> str:
+    """A fresh login token for the console's page.
+
+    Returns
+    -------
+    str
+        24 random bytes, URL-safe base64 (32 characters).
+    """
     return secrets.token_urlsafe(24)
 
 

@@ -34,6 +34,13 @@ OPENSSL_PROBE = ('#include <openssl/sha.h>\nint main(void) { unsigned char d[32]
 
 
 def compiler() -> str | None:
+    """The C compiler to build the rig library with.
+
+    Returns
+    -------
+    str or None
+        The path of ``$CC`` (default ``cc``) or else ``gcc``; None when neither is on the PATH.
+    """
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 
 

@@ -32,10 +32,12 @@ ERRORS = {-1: "B2H_BAD_ARGUMENT (a configuration value out of range)",
 
 
 class Address(ctypes.Structure):
+    """``b2h_address`` of rig_c/b2h_rig.h: an IPv4 address and UDP port, host byte order."""
     _fields_ = [("ipv4", ctypes.c_uint32), ("port", ctypes.c_uint16)]
 
 
 class ControllerSlot(ctypes.Structure):
+    """``b2h_controller`` of rig_c/b2h_rig.h: the controller's step and reset functions and their state."""
     _fields_ = [("step", ctypes.c_void_p), ("reset", ctypes.c_void_p), ("state", ctypes.c_void_p)]
 
 
@@ -44,6 +46,11 @@ CLOSE_CHANNEL = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
 class Config(ctypes.Structure):
+    """``b2h_rig_config`` of rig_c/b2h_rig.h.
+
+    Fields: control period and watchdog time [s], torque range [N mm], slew limit [N mm/s],
+    the controller, and the callbacks that open and close a session's channel.
+    """
     _fields_ = [("period_s", ctypes.c_double), ("watchdog_s", ctypes.c_double), ("torque_min_Nmm", ctypes.c_double),
                 ("torque_max_Nmm", ctypes.c_double), ("slew_Nmm_s", ctypes.c_double), ("controller", ControllerSlot),
                 ("open_channel", OPEN_CHANNEL), ("close_channel", CLOSE_CHANNEL),
@@ -51,11 +58,18 @@ class Config(ctypes.Structure):
 
 
 class Counters(ctypes.Structure):
+    """``b2h_counters`` of rig_c/b2h_rig.h: dropped datagrams by cause, ticks, outgoing drops, tags checked."""
     _fields_ = [(name, ctypes.c_uint64) for name in ("dropped_auth", "dropped_replay", "dropped_malformed",
                                                      "dropped_other", "ticks", "outgoing_dropped", "tags_checked")]
 
 
 class State(ctypes.Structure):
+    """``b2h_rig_state`` of rig_c/b2h_rig.h: the session's state as ``RigCore`` keeps it.
+
+    Fields: armed, running, end reason, session id, next sample, replay window's highest
+    sequence, last reference [N mm], last useful reference time [s], samples of gap, references
+    held, a pending end, the counters and whether the session is interactive.
+    """
     _fields_ = [("armed", ctypes.c_int), ("running", ctypes.c_int), ("reason", ctypes.c_int),
                 ("session", ctypes.c_uint32), ("sample", ctypes.c_uint64), ("window_highest", ctypes.c_uint64),
                 ("last_reference_Nmm", ctypes.c_double), ("last_useful_s", ctypes.c_double),

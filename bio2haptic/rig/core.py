@@ -54,6 +54,21 @@ class ControllerStep(Protocol):
 
 @dataclass
 class RigCounters:
+    """What the rig counts: dropped datagrams by cause, deadline misses, ticks and recent periods.
+
+    Attributes
+    ----------
+    dropped_auth, dropped_replay, dropped_malformed : int
+        Datagrams dropped for a bad tag, a replayed sequence or bad framing.
+    dropped_other : int
+        Datagrams from another session or sender, or pre-session traffic while a session exists.
+    deadline_misses : int
+        Ticks that came later than a period after the one before.
+    ticks : int
+        Control periods run.
+    periods_s : deque of float
+        The measured periods [s] of the last 600 000 ticks (10 minutes at 1 kHz).
+    """
     dropped_auth: int = 0
     dropped_replay: int = 0
     dropped_malformed: int = 0
@@ -65,6 +80,25 @@ class RigCounters:
 
 @dataclass
 class Session:
+    """One open session on the rig: its key, peer, replay window, references and telemetry.
+
+    Attributes
+    ----------
+    id : int
+        The host's 32-bit session id.
+    key : bytes
+        The session key (``protocol.session_key``).
+    peer : object
+        The host's address: the only sender the session listens to.
+    sample : int
+        Index of the next sample to play.
+    opened_s : float
+        When the session was armed, on the rig's clock [s].
+    references : dict of int to float
+        Buffered reference torques [N mm] by sample index.
+    last_reference_Nmm : float
+        The last reference played [N mm] (held across a gap, then dropped by the watchdog).
+    """
     id: int
     key: bytes
     peer: object  # the host's address: the only sender the session listens to
@@ -89,6 +123,29 @@ class Session:
 
 
 class RigCore:
+    """The rig side of the protocol: handshake, reference buffer, safety rules, control tick and telemetry.
+
+    Parameters
+    ----------
+    key : bytes
+        The pre-shared key (``protocol.KEY_MIN_BYTES`` to ``KEY_MAX_BYTES`` bytes).
+    controller : ControllerStep
+        The torque controller run once per period.
+    period_s : float
+        Control period [s] (1 ms: the cRIO's 1 kHz loop).
+    watchdog_s : float
+        Time without a useful reference after which the duty goes to zero and the session ends [s].
+    torque_range_Nmm : tuple of float
+        References are clamped to this range [N mm] (20-300 N mm: the knob of Qiang et al.).
+    slew_Nmm_s : float
+        Largest change of the played reference [N mm/s].
+    open_channel, close_channel : callable or None
+        Transport hooks: open a session's port for a peer (returns the port), close it.
+    secret : bytes or None
+        Key of the challenges; None draws a fresh one.
+    interactive : RigInteractive or None
+        The tissue step CONFIGURE sets up; None refuses CONFIGURE.
+    """
     def __init__(self, key: bytes, controller: ControllerStep, *, period_s: float = 1e-3,
                  watchdog_s: float = WATCHDOG_S, torque_range_Nmm=(20.0, 300.0), slew_Nmm_s: float = 6000.0,
                  open_channel: Callable[[object], int] | None = None, close_channel: Callable[[], None] | None = None,

@@ -33,6 +33,23 @@ START_TRIES = 3
 
 @dataclass
 class StreamResult:
+    """What one stream did, as the host saw it.
+
+    Attributes
+    ----------
+    samples_sent, samples_received : int
+        Reference samples sent and telemetry records received.
+    rmse_Nmm : float
+        RMS of measured minus reference torque over the received records [N mm].
+    dropped_by_rig : tuple of int
+        The rig's drop counters: auth, replay, malformed, other (session, sender or busy).
+    stopped_by_user : bool
+        Whether the stream ended by STOP from the host (Ctrl-C, the page's STOP, a stop event).
+    flags_seen : int
+        OR of every telemetry record's flags (``protocol`` FLAG_* bits).
+    rig_reason : int
+        Reason of the rig's last STATUS (``protocol.REASONS``).
+    """
     samples_sent: int
     samples_received: int
     rmse_Nmm: float
@@ -44,6 +61,32 @@ class StreamResult:
 
 @dataclass
 class HostSession:
+    """The host side of one stream, driven by ``poll(now_s)`` and ``receive(datagram, now_s)``.
+
+    Parameters
+    ----------
+    key : bytes
+        The pre-shared key.
+    reference_Nmm : numpy.ndarray
+        The torque reference, one finite sample per period [N mm].
+    period_s : float
+        Sample period [s].
+    lead_s : float
+        How far ahead of the rig's clock references are sent [s].
+    answer_timeout_s : float
+        A handshake step without an answer for this long ends the stream with an error [s].
+    on_telemetry : callable
+        Called with (first sample index, records) for each telemetry block.
+    configure : bytes or None
+        Interactive mode: the CONFIGURE payload (``protocol.configure_payload``).
+    session, host_nonce : int
+        The session id (32 bits) and the ARM's nonce (64 bits); random by default.
+
+    Raises
+    ------
+    ParameterError
+        If the reference is empty, not one-dimensional or not finite.
+    """
     key: bytes
     reference_Nmm: np.ndarray
     period_s: float = 1e-3

@@ -34,6 +34,23 @@ MAX_SECONDS = 600.0
 
 
 def check_seconds(seconds: float) -> float:
+    """The interactive session's length, checked.
+
+    Parameters
+    ----------
+    seconds : float
+        Session length [s], in (0, ``MAX_SECONDS``].
+
+    Returns
+    -------
+    float
+        ``seconds`` as a float.
+
+    Raises
+    ------
+    ParameterError
+        If it is not a finite number in that range.
+    """
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and 0.0 < seconds <= MAX_SECONDS):
         raise ParameterError(f"--seconds must be a session length in (0, {MAX_SECONDS:g}] s, got {seconds}")
     return float(seconds)

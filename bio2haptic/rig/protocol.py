@@ -131,6 +131,19 @@ def session_key(key: bytes, session: int, host_nonce: int, challenge: int) -> by
 
 @dataclass(frozen=True)
 class Packet:
+    """A datagram's header fields and payload (the tag already checked or not, as the caller says).
+
+    Attributes
+    ----------
+    type : int
+        The packet type (a key of ``TYPES``).
+    session : int
+        The 32-bit session id.
+    sequence : int
+        The sender's sequence number (0 to 2^63 - 1).
+    payload : bytes
+        The bytes between header and tag.
+    """
     type: int
     session: int
     sequence: int
@@ -138,6 +151,31 @@ class Packet:
 
 
 def encode(key: bytes, packet_type: int, session: int, sequence: int, payload: bytes = b"") -> bytes:
+    """One datagram: header, payload and HMAC-SHA256 tag under ``key``.
+
+    Parameters
+    ----------
+    key : bytes
+        The pre-shared or session key.
+    packet_type : int
+        A key of ``TYPES``.
+    session : int
+        The session id, 0 to 2^32 - 1.
+    sequence : int
+        The sender's sequence number, 0 to 2^63 - 1.
+    payload : bytes
+        The packet's payload.
+
+    Returns
+    -------
+    bytes
+        The datagram, at most ``MAX_DATAGRAM`` bytes.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown type, a session or sequence out of range, or a payload too long for one datagram.
+    """
     if packet_type not in TYPES:
         raise ParameterError(f"unknown packet type {packet_type}")
     if not 0 <= session < 2**32 or not 0 <= sequence <= MAX_SEQUENCE:
@@ -163,6 +201,19 @@ def peek(datagram: bytes) -> Packet | None:
 
 
 def verify(key: bytes, datagram: bytes) -> bool:
+    """Whether the datagram's tag is its HMAC-SHA256 under ``key`` (constant-time comparison).
+
+    Parameters
+    ----------
+    key : bytes
+        The key the sender used.
+    datagram : bytes
+        A whole datagram, tag last.
+
+    Returns
+    -------
+    bool
+    """
     body, tag = datagram[:-TAG_BYTES], datagram[-TAG_BYTES:]
     return hmac.compare_digest(tag, hmac.new(key, body, hashlib.sha256).digest())
 
@@ -209,6 +260,26 @@ class ReplayWindow:
 
 
 def reference_payload(first_sample: int, period_us: int, torques_Nmm) -> bytes:
+    """The payload of a REFERENCE block.
+
+    Parameters
+    ----------
+    first_sample : int
+        Index of the block's first sample, 0 to 2^48.
+    period_us : int
+        Sample period [µs].
+    torques_Nmm : iterable of float
+        1 to ``MAX_REFERENCE_SAMPLES`` reference torques [N mm] (sent as float32).
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    ParameterError
+        For an empty or too long block, or a first index out of range.
+    """
     values = list(torques_Nmm)
     if not 0 < len(values) <= MAX_REFERENCE_SAMPLES:
         raise ParameterError(f"a reference block carries 1 to {MAX_REFERENCE_SAMPLES} samples, got {len(values)}")
@@ -218,6 +289,18 @@ def reference_payload(first_sample: int, period_us: int, torques_Nmm) -> bytes:
 
 
 def parse_reference(payload: bytes) -> tuple[int, int, tuple[float, ...]] | None:
+    """A REFERENCE payload's fields, or None if its framing is wrong.
+
+    Parameters
+    ----------
+    payload : bytes
+        The packet's payload.
+
+    Returns
+    -------
+    tuple or None
+        (first sample index, period [µs], torques [N mm]).
+    """
     if len(payload) < REFERENCE_HEAD.size:
         return None
     first, period, count = REFERENCE_HEAD.unpack_from(payload)
@@ -249,6 +332,26 @@ def layout_id(names) -> int:
 
 
 def configure_payload(mode: int, layout: int, values) -> bytes:
+    """The payload of a CONFIGURE packet: the interactive mode and its parameter vector.
+
+    Parameters
+    ----------
+    mode : int
+        A value of ``MODES`` (needle or syringe).
+    layout : int
+        The vector's layout id (``layout_id`` of its parameter names).
+    values : iterable of float
+        1 to ``MAX_CONFIGURE_VALUES`` parameter values in SI units, in the layout's order (sent as float64).
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    ParameterError
+        For an empty or too long vector.
+    """
     values = [float(value) for value in values]
     if not 0 < len(values) <= MAX_CONFIGURE_VALUES:
         raise ParameterError(f"a CONFIGURE carries 1 to {MAX_CONFIGURE_VALUES} parameters, got {len(values)}")

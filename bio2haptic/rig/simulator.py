@@ -68,6 +68,23 @@ class CompiledController:
 
 
 def check_engine(engine: str) -> str:
+    """The rig engine's name, checked.
+
+    Parameters
+    ----------
+    engine : str
+        ``python`` (``RigCore``) or ``c`` (the rig_c library).
+
+    Returns
+    -------
+    str
+        ``engine``.
+
+    Raises
+    ------
+    ParameterError
+        For any other name.
+    """
     if engine not in ENGINES:
         raise ParameterError(f"the rig engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     return engine
@@ -265,6 +282,19 @@ class UdpRig:
 
 
 def timing_summary(periods_s) -> dict:
+    """The control loop's timing from its measured periods.
+
+    Parameters
+    ----------
+    periods_s : array_like of float
+        Measured periods between ticks [s].
+
+    Returns
+    -------
+    dict
+        ``ticks``, ``period_p50_ms`` and the jitter (absolute deviation from the median period)
+        ``jitter_p50_ms``, ``jitter_p99_ms``, ``jitter_max_ms`` [ms].
+    """
     periods = np.asarray(periods_s, dtype=float)
     jitter = np.abs(periods - np.median(periods)) * 1e3
     return {"ticks": int(periods.size), "period_p50_ms": float(np.median(periods) * 1e3),
