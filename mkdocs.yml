@@ -55,5 +55,9 @@ nav:
       - Rig protocol: rig-protocol.md
       - Rig on the target: rig-target.md
       - Console: console.md
+  - Examples:
+      - A custom tissue parameter set: examples/custom-tissue.md
+      - Stream, then diagnose: examples/stream-and-diagnose.md
+      - Identify from sweeps: examples/identify-from-sweeps.md
   - Architecture: architecture.md
   - API reference: api.md

@@ -27,7 +27,7 @@ def test_every_page_is_in_the_nav():
             yield from (pages(value) if isinstance(value, list) else [value])
 
     listed = sorted(pages(config["nav"]))
-    assert listed == sorted(path.name for path in (ROOT / "docs").glob("*.md"))
+    assert listed == sorted(path.relative_to(ROOT / "docs").as_posix() for path in (ROOT / "docs").rglob("*.md"))
 
 
 def test_the_site_builds_strictly(tmp_path):
