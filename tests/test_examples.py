@@ -113,6 +113,13 @@ def test_a_failing_block_is_reported(tmp_path):
     assert len(failures) == 2 and "exit 2" in failures[0] and "missing.csv" in failures[1]
 
 
+def test_a_starved_stream_is_tried_three_times_then_reported(tmp_path):
+    line = f"echo x >> tries; touch r.csv; echo '{STARVED} (watchdog)' >&2; exit 1  # --record r.csv"
+    with pytest.raises(Starved, match="watchdog"):
+        _run_line(line, tmp_path, dict(os.environ))
+    assert (tmp_path / "tries").read_text() == "x\nx\nx\n" and not (tmp_path / "r.csv").exists()
+
+
 def test_the_pages_are_the_three_examples_and_in_the_site():
     pages = sorted(path.name for path in EXAMPLES.glob("*.md"))
     assert pages == ["custom-tissue.md", "identify-from-sweeps.md", "stream-and-diagnose.md"]
@@ -153,4 +160,5 @@ def test_identify_from_sweeps(tmp_path):
     assert tables.torque_max_Nmm > 290.0 and tables.rates_Nmm_s.size == 3  # the knob's range, three sweeps
     source = tomllib.loads((tmp_path / "rig_tables.toml").read_text())["meta"]["source"]
     assert "data/sweep_0.1Hz.csv" in source
-    assert "backbone" in (tmp_path / "hhc_c" / "hhc_core.c").read_text().lower()
+    header = (tmp_path / "hhc_c" / "hhc.h").read_text()
+    assert f"Tables: {source};" in header  # the C was made from these tables, not the model's
