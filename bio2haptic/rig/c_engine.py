@@ -32,12 +32,12 @@ ERRORS = {-1: "B2H_BAD_ARGUMENT (a configuration value out of range)",
 
 
 class Address(ctypes.Structure):
-    """``b2h_address`` of rig_c/b2h_rig.h: an IPv4 address and UDP port, host byte order."""
+    """``b2h_address`` of rig_c/include/b2h_rig.h: an IPv4 address and a UDP port."""
     _fields_ = [("ipv4", ctypes.c_uint32), ("port", ctypes.c_uint16)]
 
 
 class ControllerSlot(ctypes.Structure):
-    """``b2h_controller`` of rig_c/b2h_rig.h: the controller's step and reset functions and their state."""
+    """``b2h_controller`` of rig_c/include/b2h_rig.h: the controller's step and reset functions and their state."""
     _fields_ = [("step", ctypes.c_void_p), ("reset", ctypes.c_void_p), ("state", ctypes.c_void_p)]
 
 
@@ -46,7 +46,7 @@ CLOSE_CHANNEL = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
 class Config(ctypes.Structure):
-    """``b2h_rig_config`` of rig_c/b2h_rig.h.
+    """``b2h_rig_config`` of rig_c/include/b2h_rig.h.
 
     Fields: control period and watchdog time [s], torque range [N mm], slew limit [N mm/s],
     the controller, and the callbacks that open and close a session's channel.
@@ -58,13 +58,13 @@ class Config(ctypes.Structure):
 
 
 class Counters(ctypes.Structure):
-    """``b2h_counters`` of rig_c/b2h_rig.h: dropped datagrams by cause, ticks, outgoing drops, tags checked."""
+    """``b2h_rig_counters`` of rig_c/include/b2h_rig.h: drops by cause, ticks, outgoing drops, tags checked."""
     _fields_ = [(name, ctypes.c_uint64) for name in ("dropped_auth", "dropped_replay", "dropped_malformed",
                                                      "dropped_other", "ticks", "outgoing_dropped", "tags_checked")]
 
 
 class State(ctypes.Structure):
-    """``b2h_rig_state`` of rig_c/b2h_rig.h: the session's state as ``RigCore`` keeps it.
+    """``b2h_rig_state`` of rig_c/include/b2h_rig.h: the session's state as ``RigCore`` keeps it.
 
     Fields: armed, running, end reason, session id, next sample, replay window's highest
     sequence, last reference [N mm], last useful reference time [s], samples of gap, references

@@ -63,7 +63,7 @@ class RigCounters:
     dropped_other : int
         Datagrams from another session or sender, or pre-session traffic while a session exists.
     deadline_misses : int
-        Ticks that came later than a period after the one before.
+        Ticks that came more than 1.5 periods after the one before (counted by ``UdpRig``).
     ticks : int
         Control periods run.
     periods_s : deque of float

@@ -40,7 +40,8 @@ class StreamResult:
     samples_sent, samples_received : int
         Reference samples sent and telemetry records received.
     rmse_Nmm : float
-        RMS of measured minus reference torque over the received records [N mm].
+        RMS of measured minus reference torque over the received records [N mm]; in
+    interactive mode, of the measured magnitude minus the rig's own reference.
     dropped_by_rig : tuple of int
         The rig's drop counters: auth, replay, malformed, other (session, sender or busy).
     stopped_by_user : bool
