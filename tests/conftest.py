@@ -7,3 +7,20 @@ from tissue_models.parameter_sets import load_parameter_set
 @pytest.fixture(scope="session")
 def white_matter() -> InfusionParameters:
     return load_parameter_set("brain_white_matter", InfusionParameters).values
+
+
+@pytest.fixture(scope="module")
+def knob():
+    """The default knob: (plant, actuator parameters, HHC tables)."""
+    from bio2haptic.knob import load_knob
+
+    return load_knob()
+
+
+@pytest.fixture(scope="module")
+def hhc(knob):
+    """The paper's HHC on the default knob."""
+    from bio2haptic.loop import make_controller
+
+    plant, parameters, tables = knob
+    return make_controller("hhc", parameters, tables)

@@ -19,7 +19,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bio2haptic.knob import load_knob
 from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.client import stream
@@ -72,11 +71,6 @@ def test_keys_are_handled_like_ssh_private_keys(tmp_path):
         p.load_key(tmp_path / "missing")
     with pytest.warns(p.LowEntropyKeyWarning, match="distinct bytes"):
         assert p.load_key(key_file(tmp_path, b"a" * 16)) == b"a" * 16
-
-
-@pytest.fixture(scope="module")
-def knob():
-    return load_knob()
 
 
 @pytest.fixture(params=ENGINES)

@@ -15,8 +15,6 @@ import pytest
 from bio2haptic.cases import load_case
 from bio2haptic.interactive import play
 from bio2haptic.interactive.operator import load_operator
-from bio2haptic.knob import load_knob
-from bio2haptic.loop import make_controller
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S
 from bio2haptic.rig.memory import HOST_ADDRESS, VirtualLink
@@ -24,17 +22,6 @@ from bio2haptic.rig.simulator import SimulatedRig
 
 from rig_engines import ENGINES, require
 from test_rig_logic import KEY, handshake
-
-
-@pytest.fixture(scope="module")
-def knob():
-    return load_knob()
-
-
-@pytest.fixture(scope="module")
-def hhc(knob):
-    plant, parameters, tables = knob
-    return make_controller("hhc", parameters, tables)
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bio2haptic.knob import load_knob
-from bio2haptic.loop import ClosedLoop, make_controller
+from bio2haptic.loop import ClosedLoop
 from bio2haptic.rig import protocol as p
 from bio2haptic.rig.core import WATCHDOG_S
 from bio2haptic.rig.host import HostSession
@@ -23,17 +22,6 @@ from rig_engines import ENGINES, require
 
 KEY = b"test-key-0123456789abcdef"
 SINE = 100.0 - 80.0 * np.cos(2 * np.pi * 0.5 * np.arange(0.0, 1.0, 1e-3))  # starts at T_lo, within the slew limit
-
-
-@pytest.fixture(scope="module")
-def knob():
-    return load_knob()
-
-
-@pytest.fixture(scope="module")
-def hhc(knob):
-    plant, parameters, tables = knob
-    return make_controller("hhc", parameters, tables)
 
 
 @pytest.fixture(scope="module", params=ENGINES)
