@@ -12,12 +12,12 @@ from bio2haptic import interrupts
 def main() -> int:
     """Load the command line and run it; exit code as :func:`bio2haptic.cli.main`."""
     try:
-        with interrupts.handled():
+        with interrupts.handled():  # also around run(): no moment without the handlers
             from bio2haptic.cli import main as run
+            return run()
     except interrupts.Interrupted as interruption:
         print(f"bio2haptic: interrupted by {interruption.name} while starting", file=sys.stderr)
         return interruption.exit_code
-    return run()
 
 
 if __name__ == "__main__":

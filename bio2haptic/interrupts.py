@@ -13,6 +13,7 @@ Exit codes follow the shell's convention, 128 + signal number: 130 for SIGINT, 1
 from __future__ import annotations
 
 import signal
+import sys
 from contextlib import contextmanager
 
 _NAMES = {signal.SIGINT: "SIGINT", signal.SIGTERM: "SIGTERM"}
@@ -68,6 +69,8 @@ def handled():
     except ValueError:  # not the main thread
         yield
         return
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_about_interruptions(previous_hook)
     _received.clear()
     _held.clear()
     try:
@@ -75,8 +78,24 @@ def handled():
     finally:
         for number, handler in previous.items():
             signal.signal(number, handler)
+        sys.unraisablehook = previous_hook
         _received.clear()
         _held.clear()
+
+
+def _quiet_about_interruptions(previous_hook):
+    """An unraisable hook that keeps a signal raised inside a finaliser from printing a traceback.
+
+    Python runs signal handlers between any two bytecodes, also inside ``__del__`` methods
+    and weakref callbacks, where an exception cannot propagate and is printed as "Exception
+    ignored in ...". The signal is already recorded; :func:`raise_if_received` at the next
+    progress step or before any output is written stops the command.
+    """
+    def hook(unraisable):
+        if unraisable.exc_type is not None and issubclass(unraisable.exc_type, Interrupted):
+            return
+        previous_hook(unraisable)
+    return hook
 
 
 def received() -> Interrupted | None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import sys
 
+from bio2haptic import interrupts
 from kernel.validation import ParameterError
 
 MODES = ("auto", "off", "bar", "lines")
@@ -86,6 +87,7 @@ class Progress:
 
     def step(self, message: str = "", outcome: str | None = None) -> None:
         """One step finished (``outcome``, e.g. ``"failed"``, is counted beside the total)."""
+        interrupts.raise_if_received()  # a signal a library swallowed stops the work here
         if outcome is not None:
             self.counts[outcome] = self.counts.get(outcome, 0) + 1
         if self.bar.total is not None and self.bar.n + 1 > self.bar.total:

@@ -109,3 +109,23 @@ def test_sigterm_while_writing_export_c_leaves_nothing(tmp_path, monkeypatch, ca
     assert capsys.readouterr().err == "bio2haptic export-c: interrupted by SIGTERM before writing any output\n"
     assert nothing_written(tmp_path) == []
     assert not any(atomic.STAGING_SUFFIX in path.name for path in tmp_path.rglob("*"))
+
+
+def test_a_signal_inside_a_finaliser_prints_no_traceback_and_stops_at_the_next_step(capsys):
+    """Python runs handlers inside ``__del__`` too, where the exception cannot propagate."""
+    from bio2haptic import interrupts
+    from bio2haptic.progress import Progress
+
+    class SignalledWhileCollected:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with interrupts.handled():
+        with pytest.raises(interrupts.Interrupted) as stopped:
+            with Progress(3, "work") as progress:
+                item = SignalledWhileCollected()
+                del item  # the handler raises inside __del__: swallowed, but recorded
+                assert interrupts.received() is not None
+                progress.step("first")
+    assert stopped.value.exit_code == 143
+    assert "Traceback" not in capsys.readouterr().err
