@@ -17,8 +17,9 @@
    virtual clock: what the engine costs the simulated rig, beside what it costs on a target.
 6. With ``--console CASE`` (only this; needs Chromium and Selenium, as the console's tests
    do): the case streamed by ``bio2haptic stream`` and then by ``bio2haptic console`` with a
-   headless Chromium page on its live view; for each, the rig loop's deadline misses, the
-   samples played held because their reference came late, and how the stream ended.
+   headless Chromium page on its live view, each against a fresh ``rig-sim`` in its own process
+   (as a demo runs it); for each, the rig loop's deadline misses, the samples played held
+   because their reference came late, and how the stream ended.
 
 1-3 run for each ``--engine``: the rig's protocol logic in Python (``RigCore``) or in the C
 library through ctypes (``rig-sim --engine c``); the plant and the sockets are Python in both.
@@ -263,60 +264,77 @@ def loop_benchmarks(engine: str, options, plant, controller) -> None:
         rig.close()
 
 
-def stream_outcome(rig: UdpRig, run, recording) -> str:
-    """Run one stream (``run()`` returns when it ended); the rig's misses and the recording's held samples."""
-    since, misses = len(rig.counters.periods_s), rig.counters.deadline_misses
-    run()
-    summary = period_summary(rig, since)
+def rig_process(command: list[str], key: Path) -> tuple[subprocess.Popen, str]:
+    """``bio2haptic rig-sim`` in its own process, as a demo runs it: the rig's loop shares no interpreter."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    rig = subprocess.Popen([*command, "rig-sim", "--listen", f"127.0.0.1:{port}", "--key-file", str(key)],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    rig.stdout.readline()  # "rig-sim listening on ...": the socket is bound
+    return rig, f"udp://127.0.0.1:{port}"
+
+
+def stream_outcome(command: list[str], key: Path, run, recording) -> str:
+    """One stream (``run(url)`` returns when it ended) against a fresh rig-sim; its misses and the held samples."""
+    rig, url = rig_process(command, key)
+    try:
+        run(url)
+    finally:
+        rig.send_signal(signal.SIGINT)  # rig-sim prints its tick counts and jitter on Ctrl-C
+        printed = rig.communicate(timeout=30)[0]
+    counts = next(line for line in printed.splitlines() if line.startswith("ticks "))
+    ticks, misses = counts.split(",")[:2]
+    jitter_p99 = counts.rsplit("p99", 1)[1].strip()
     flags = pd.read_csv(recording())["flags"].to_numpy()
     return (f"{flags.size} samples recorded, {int(((flags & p.FLAG_HELD) > 0).sum())} played held (reference "
-            f"late), watchdog {'tripped' if (flags & p.FLAG_WATCHDOG).any() else 'not tripped'}; rig loop deadline "
-            f"misses {rig.counters.deadline_misses - misses} of {summary['ticks']}, "
-            f"jitter p99 {summary['jitter_p99_ms']:.4f} ms")
+            f"late), watchdog {'tripped' if (flags & p.FLAG_WATCHDOG).any() else 'not tripped'}; rig loop "
+            f"{misses.strip()} of {ticks.split()[1]} ticks, jitter p99 {jitter_p99}")
 
 
-def console_comparison(rig: UdpRig, case: str) -> None:
+def console_comparison(case: str) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from console_browser import CHROMEDRIVER, CHROMIUM, Page, chromium
 
     if CHROMIUM is None or CHROMEDRIVER is None:
         print("6. console: skipped, headless Chromium is not installed")
         return
-    url, command = f"udp://127.0.0.1:{rig.address[1]}", [sys.executable, "-m", "bio2haptic"]
+    command = [sys.executable, "-m", "bio2haptic"]
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
         key = folder / "key"
         key.write_bytes(KEY)
         key.chmod(0o600)
         record = folder / "cli.csv"
-        plain = stream_outcome(rig, lambda: subprocess.run(
+        plain = stream_outcome(command, key, lambda url: subprocess.run(
             [*command, "stream", case, "--rig", url, "--key-file", str(key), "--record", str(record)],
             capture_output=True, check=False), lambda: record)
-        with socket.socket() as probe:
-            probe.bind(("127.0.0.1", 0))
-            port = probe.getsockname()[1]
-        server = subprocess.Popen([*command, "console", "--rig", url, "--key-file", str(key), "--listen",
-                                   f"127.0.0.1:{port}", "--out", str(folder / "runs")], stdout=subprocess.PIPE,
-                                  stderr=subprocess.DEVNULL, text=True)
-        server.stdout.readline()
-        driver = chromium()
-        page = Page(driver, timeout_s=120.0)
-        driver.get(f"http://127.0.0.1:{port}/")
-        page.click(".slick-cell", case)
-        page.click("button", "Open case")
-        page.wait_text("Perceptual report")
 
-        def through_the_page():
-            page.click("button", "Stream to the rig")
-            page.wait_text("stream ended", timeout_s=600.0, model="live-status")
+        def through_the_page(url: str) -> None:
+            with socket.socket() as probe:
+                probe.bind(("127.0.0.1", 0))
+                port = probe.getsockname()[1]
+            server = subprocess.Popen([*command, "console", "--rig", url, "--key-file", str(key), "--listen",
+                                       f"127.0.0.1:{port}", "--out", str(folder / "runs")], stdout=subprocess.PIPE,
+                                      stderr=subprocess.DEVNULL, text=True)
+            server.stdout.readline()
+            driver = chromium()
+            try:
+                page = Page(driver, timeout_s=120.0)
+                driver.get(f"http://127.0.0.1:{port}/")
+                page.click(".slick-cell", case)
+                page.click("button", "Open case")
+                page.wait_text("Perceptual report")
+                page.click("button", "Stream to the rig")
+                page.wait_text("stream ended", timeout_s=600.0, model="live-status")
+            finally:
+                driver.quit()
+                server.terminate()
+                server.wait(timeout=30)
 
-        try:
-            console = stream_outcome(rig, through_the_page, lambda: next((folder / "runs").glob(f"{case}_*.csv")))
-        finally:
-            driver.quit()
-            server.terminate()
-            server.wait(timeout=30)
-    print(f"6. {case} streamed over loopback (load average {os.getloadavg()[0]:.1f}):")
+        console = stream_outcome(command, key, through_the_page,
+                                 lambda: next((folder / "runs").glob(f"{case}_*.csv")))
+    print(f"6. {case} streamed over loopback to rig-sim in its own process (load average {os.getloadavg()[0]:.1f}):")
     print(f"   bio2haptic stream:                           {plain}")
     print(f"   bio2haptic console, live page open in Chromium: {console}")
 
@@ -336,17 +354,7 @@ def main() -> None:
     plant, parameters, tables = load_knob()
     controller = make_controller("hhc", parameters, tables)
     if options.console:
-        rig = UdpRig(KEY, controller, plant, log_duty=True)
-        done = threading.Event()
-        worker = threading.Thread(target=lambda: rig.run(should_stop=done.is_set, realtime=options.realtime),
-                                  daemon=True)
-        worker.start()
-        try:
-            console_comparison(rig, options.console)
-        finally:
-            done.set()
-            worker.join()
-            rig.close()
+        console_comparison(options.console)
         return
     for engine in options.engine:
         loop_benchmarks(engine, options, plant, controller)

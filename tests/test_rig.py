@@ -321,12 +321,44 @@ def test_a_signal_during_a_flush_does_not_record_rows_twice(tmp_path, monkeypatc
     recorder = Recorder(tmp_path / "run.csv", 1e-3)
     recorder.write(0, [(100.0, 0.3, 100.0, float("nan"), 0)] * 10)
 
-    def terminated(descriptor):  # SIGTERM's handler raises wherever it lands: here, in the fsync
+    def terminated():  # SIGTERM's handler raises wherever it lands: here, waiting for the writer
         raise SystemExit(143)
 
-    monkeypatch.setattr(os, "fsync", terminated)
+    monkeypatch.setattr(recorder.batches, "join", terminated)
     with pytest.raises(SystemExit):
         recorder.flush()
     monkeypatch.undo()
-    recorder.close()  # the stream's finally: flushes again
+    recorder.close()  # the stream's finally: hands over again
     assert pd.read_csv(tmp_path / "run.csv")["sample"].tolist() == list(range(10))
+
+
+def test_the_recorder_touches_the_disk_only_from_its_writer_thread(tmp_path, monkeypatch):
+    """An fsync may outlast the rig's 40 ms watchdog: the stream's own thread must never wait for one."""
+    import threading
+
+    from bio2haptic.rig import client
+
+    syncing_threads = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda descriptor: (syncing_threads.append(threading.current_thread().name),
+                                                         real_fsync(descriptor)))
+    monkeypatch.setattr(client, "FLUSH_S", 0.0)  # every block is handed over at once
+    recorder = client.Recorder(tmp_path / "run.csv", 1e-3)
+    for block in range(5):
+        recorder.write(10 * block, [(100.0, 0.3, 100.0, 23.0, 0)] * 10)
+    recorder.close()
+    assert syncing_threads and set(syncing_threads) == {"recorder"}
+    assert pd.read_csv(tmp_path / "run.csv")["sample"].tolist() == list(range(50))
+
+
+def test_a_recording_the_disk_refuses_is_reported_when_it_closes(tmp_path, monkeypatch):
+    from bio2haptic.rig.client import Recorder
+
+    def disk_full(descriptor):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    recorder = Recorder(tmp_path / "run.csv", 1e-3)
+    recorder.write(0, [(100.0, 0.3, 100.0, 23.0, 0)] * 10)
+    with pytest.raises(OSError, match="No space left"):
+        recorder.close()

@@ -4,13 +4,14 @@ The reference goes out in blocks a lead time ahead of the rig's clock, so the ri
 loop never waits for the network. The lead (30 ms) is shorter than the rig's 50 ms
 watchdog: if the client dies, the rig runs out of reference and reaches zero duty within
 the watchdog time, and a normal stream ends before the watchdog can trip. Telemetry is
-written to CSV (or TDMS) as it arrives and flushed to disk at least every 100 ms, so a
-crash of the client loses at most the last 100 ms. Ctrl-C sends STOP and closes the file.
+written to CSV (or TDMS) by a writer thread and flushed to disk at least every 100 ms, so
+a crash of the client loses at most the last 100 ms. Ctrl-C sends STOP and closes the file.
 """
 
 from __future__ import annotations
 
 import os
+import queue
 import socket
 import threading
 import time
@@ -50,8 +51,10 @@ def check_record_path(path: Path) -> None:
 class Recorder:
     """Telemetry to CSV, or to TDMS (LabVIEW's format, via npTDMS) for a ``.tdms`` path.
 
-    Rows are flushed to disk at least every :data:`FLUSH_S` seconds: CSV lines with an
-    fsync, TDMS as one appended segment per flush, so a crash keeps what was received.
+    Rows are handed to a writer thread at least every :data:`FLUSH_S` seconds, which writes
+    them (CSV lines with an fsync, or one appended TDMS segment), so a crash keeps what was
+    received. The disk is never touched by the caller's thread: an fsync can take longer
+    than the rig's 40 ms watchdog on a busy disk, and the stream's loop must keep sending.
     """
 
     def __init__(self, path: Path, period_s: float, mode: str | None = None):
@@ -72,6 +75,10 @@ class Recorder:
             self.file = open(self.path, "w", encoding="utf-8")
             self.file.write(",".join(self.columns) + "\n")
         self.last_flush = time.perf_counter()
+        self.batches: queue.Queue = queue.Queue()
+        self.error: OSError | None = None  # the writer thread's first failure, raised by close()
+        self.writer = threading.Thread(target=self._write_batches, name="recorder", daemon=True)
+        self.writer.start()
 
     def write(self, first_sample: int, records) -> None:
         for offset, record in enumerate(records):
@@ -79,29 +86,57 @@ class Recorder:
             sample = first_sample + offset
             self.rows.append((sample * self.period_s, sample, *motion, reference, measured, alpha, coil, flags))
         if time.perf_counter() - self.last_flush >= FLUSH_S:
-            self.flush()
+            self._hand_over()
 
     def flush(self) -> None:
-        # The rows are forgotten as soon as they are written, before the fsync: SIGTERM raises
-        # wherever it lands, and close() flushes again, which must not write them twice.
-        if self.rows and self.tdms:
+        """Write every row received so far, and return once it is on disk."""
+        self._hand_over()
+        self.batches.join()
+
+    def close(self) -> None:
+        """Write what is left, stop the writer thread and close the file."""
+        self._hand_over()
+        self.batches.put(None)
+        self.writer.join()
+        if not self.tdms:
+            self.file.close()
+        if self.error is not None:
+            raise self.error
+
+    def _hand_over(self) -> None:
+        # The rows are forgotten as soon as they are queued: SIGTERM raises wherever it lands,
+        # and close() hands over again, which must not write them twice.
+        rows, self.rows = self.rows, []
+        if rows:
+            self.batches.put(rows)
+        self.last_flush = time.perf_counter()
+
+    def _write_batches(self) -> None:
+        while (rows := self.batches.get()) is not None:
+            try:
+                self._write(rows)
+            except OSError as error:  # a full or vanished disk: told by close(), the stream goes on
+                self.error = self.error or error
+            finally:
+                self.batches.task_done()
+        self.batches.task_done()
+
+    def _write(self, rows: list[tuple]) -> None:
+        if self.tdms:
             from nptdms import ChannelObject, TdmsWriter
 
-            columns = list(zip(*self.rows))
+            columns = list(zip(*rows))
             channels = [ChannelObject("telemetry", name, np.asarray(values), properties=properties)
                         for name, values, properties in zip(self.columns, columns, self._channel_properties())]
             with TdmsWriter(self.path, mode="a") as writer:
                 writer.write_segment([*self._tdms_header(), *channels])
-                self.rows = []
             self.started = True
-        elif self.rows:
-            self.file.write("".join(f"{row[0]:.6f},{row[1]}," + "".join(f"{value:.7g}," for value in row[2:-5])
-                                    + f"{row[-5]:.7g},{row[-4]:.7g},{row[-3]:.7g},{row[-2]:.5g},{row[-1]}\n"
-                                    for row in self.rows))
-            self.rows = []
-            self.file.flush()
-            os.fsync(self.file.fileno())
-        self.last_flush = time.perf_counter()
+            return
+        self.file.write("".join(f"{row[0]:.6f},{row[1]}," + "".join(f"{value:.7g}," for value in row[2:-5])
+                                + f"{row[-5]:.7g},{row[-4]:.7g},{row[-3]:.7g},{row[-2]:.5g},{row[-1]}\n"
+                                for row in rows))
+        self.file.flush()
+        os.fsync(self.file.fileno())
 
     def _tdms_header(self) -> list:
         """The file's and the group's properties, with the first segment only."""
@@ -122,11 +157,6 @@ class Recorder:
         start = np.datetime64(self.start_utc, "us")
         return [{"wf_start_time": start, "wf_increment": self.period_s, "wf_start_offset": 0.0, "unit_string": unit}
                 for unit in self.units]
-
-    def close(self) -> None:
-        self.flush()
-        if not self.tdms:
-            self.file.close()
 
 
 def _last_status(session: HostSession, link: socket.socket, started: float, wait_s: float = 0.2) -> None:
@@ -222,10 +252,10 @@ def stream(reference_Nmm, url: str, key: bytes, record: Path, *, lead_s: float =
             send(session.stop())
         except OSError:
             pass
-        recorder.close()
         link.close()
         if shown is not None:
             shown.close(finished=False)
+        recorder.close()  # last: a disk that refused the recording raises here
     if session.phase == "failed":
         if not session.received:
             Path(record).unlink(missing_ok=True)
