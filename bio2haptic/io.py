@@ -5,9 +5,9 @@ All-or-nothing writes of several files are :mod:`bio2haptic.atomic`.
 
 from __future__ import annotations
 
-from pathlib import Path
-
+import csv
 import io as _text_io
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -92,18 +92,37 @@ def refuse_overwrite(paths, force: bool) -> None:
         raise ParameterError(f"{existing[0]} exists; choose another output or pass --force to overwrite")
 
 
-def write_csv(path: Path, table, digits: int = 7) -> None:
-    """A table as CSV: numbers with ``digits`` significant digits, other columns as text.
+def write_csv(path: Path, table: pd.DataFrame, digits: int = 7) -> None:
+    """A table as CSV: floats with ``digits`` significant digits, text quoted where needed.
 
-    Several times faster than ``DataFrame.to_csv`` with a float format, which matters for
-    1 kHz recordings of long procedures. Text must not contain commas.
+    Text holding a comma, a quote or a line break is quoted (``csv.QUOTE_MINIMAL``, quotes
+    doubled) by pandas' ``to_csv``, so ``pandas.read_csv`` gives it back unchanged. Integers
+    are written as integers, booleans as 1 and 0, missing values as ``nan``. A table of
+    floats only (a closed-loop run) is written by ``numpy.savetxt`` instead: the same bytes
+    as pandas' ``float_format``, three times faster (benchmarks/csv_write.py). The caller
+    stages ``path`` (:mod:`bio2haptic.atomic`) when the file must appear whole or not at all.
+
+    Parameters
+    ----------
+    path : Path
+        The file to write (replaced if it exists).
+    table : pandas.DataFrame
+        The columns to write, in order; the index is not written.
+    digits : int
+        Significant digits of floating-point values.
     """
-    numeric = [table[name].to_numpy().dtype.kind in "fiub" for name in table.columns]
-    if all(numeric):
-        np.savetxt(path, table.to_numpy(dtype=float), fmt=f"%.{digits}g", delimiter=",",
-                   header=",".join(table.columns), comments="")
+    number = f"%.{digits}g"
+    kinds = [table[name].dtype.kind for name in table.columns]
+    if kinds and all(kind == "f" for kind in kinds):
+        with open(path, "w", encoding="utf-8", newline="") as handle:
+            table.head(0).to_csv(handle, index=False, quoting=csv.QUOTE_MINIMAL, lineterminator="\n")  # the header
+            np.savetxt(handle, table.to_numpy(), fmt=number, delimiter=",")
         return
-    columns = [np.char.mod(f"%.{digits}g", table[name].to_numpy(dtype=float)) if is_number
-               else table[name].to_numpy().astype(str) for name, is_number in zip(table.columns, numeric)]
-    lines = [",".join(table.columns), *(",".join(row) for row in zip(*columns))]
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    formats = {}  # floats formatted here: twice as fast as to_csv's float_format, the same text
+    for name, kind in zip(table.columns, kinds):
+        if kind == "f":
+            formats[name] = [number % value for value in table[name].tolist()]
+        elif kind == "b":  # 1/0: every reader of these files parses flags as numbers
+            formats[name] = table[name].astype("int8")
+    table.assign(**formats).to_csv(path, index=False, quoting=csv.QUOTE_MINIMAL, lineterminator="\n",
+                                   encoding="utf-8")
