@@ -1,5 +1,6 @@
 """Identification of the HHC tables, the controllers' safety, and the closed loop."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -51,8 +52,12 @@ def test_tables_round_trip_through_toml(tables, tmp_path):
     path = tmp_path / "tables.toml"
     path.write_text(tables.to_toml())
     again = HHCTables.from_toml(path)
-    np.testing.assert_allclose(again.backbone_torque_Nmm, tables.backbone_torque_Nmm, rtol=1e-9)
-    np.testing.assert_allclose(again.compensation_h, tables.compensation_h, rtol=1e-8, atol=1e-12)
+    for name in ("backbone_torque_Nmm", "backbone_alpha", "rates_Nmm_s", "compensation_alpha", "compensation_h"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(tables, name), err_msg=name)  # bit for bit
+    assert again.source == tables.source and again.compensation_h.shape == tables.compensation_h.shape
+    quoted = dataclasses.replace(tables, source='bench "B", run 3\\sweeps')  # quotes, a comma, a backslash
+    path.write_text(quoted.to_toml())
+    assert HHCTables.from_toml(path).source == 'bench "B", run 3\\sweeps'
 
 
 @pytest.mark.parametrize("torque, alpha, words", [

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from kernel.validation import ParameterError, read_text
 
@@ -94,27 +95,23 @@ class HHCTables:
         return float(self.backbone_torque_Nmm[-1])
 
     def to_toml(self) -> str:
-        def row(values) -> str:
-            return "[" + ", ".join(f"{value:.10g}" for value in values) + "]"
+        """The tables as TOML (by ``tomli-w``) that :meth:`from_toml` reads back to equal arrays.
 
-        lines = [
-            "# HHC look-up tables (seed paper, Algorithm 1): inverse backbone and compensation curves.",
-            "[meta]",
-            f"source = {self.source!r}".replace("'", '"'),
-            "",
-            "[backbone]",
-            f"torque_Nmm = {row(self.backbone_torque_Nmm)}",
-            f"alpha = {row(self.backbone_alpha)}",
-            "",
-            "[compensation]",
-            f"rates_Nmm_s = {row(self.rates_Nmm_s)}",
-            f"alpha = {row(self.compensation_alpha)}",
-            "h = [",
-            *[f"  {row(curve)}," for curve in self.compensation_h],
-            "]",
-            "",
-        ]
-        return "\n".join(lines)
+        Returns
+        -------
+        str
+            ``[meta]`` source, ``[backbone]`` torque_Nmm [N mm] and alpha [-], ``[compensation]``
+            rates_Nmm_s [N mm/s], alpha [-] and h [duty] (one row per rate); floats in full
+            precision, so a round trip changes nothing.
+        """
+        document = {
+            "meta": {"source": self.source},
+            "backbone": {"torque_Nmm": self.backbone_torque_Nmm.tolist(), "alpha": self.backbone_alpha.tolist()},
+            "compensation": {"rates_Nmm_s": self.rates_Nmm_s.tolist(), "alpha": self.compensation_alpha.tolist(),
+                             "h": self.compensation_h.tolist()},
+        }
+        return "# HHC look-up tables (seed paper, Algorithm 1): inverse backbone and compensation curves.\n" + \
+            tomli_w.dumps(document)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> HHCTables:
