@@ -2,7 +2,8 @@
 
 A case is one TOML file (``cases/NAME.toml``)::
 
-    [case]      title, context, sources (list)
+    [case]      title, context, sources (list), family (optional: the name of the family the
+                case belongs to, e.g. "paper_infusion"; see :func:`families`)
     [model]     kind = "infusion" | "needle" | "procedure"; parameter sets; mechanisms;
                 [model.overrides] of single parameter values
     [schedule]  infusion: program = [[duration_s, Q_start_m3_s, Q_end_m3_s], ...]
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import difflib
 import importlib.resources
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
@@ -39,7 +41,7 @@ from .control.registry import CONTROLLER_NAMES as CONTROLLERS
 
 KINDS = ("infusion", "needle", "procedure")
 SECTIONS = {
-    "case": {"title", "context", "sources"},
+    "case": {"title", "context", "sources", "family"},
     "model": {"kind", "infusion_parameters", "needle_parameters", "mechanisms", "needle_mechanisms", "overrides"},
     "schedule": {"program"},
     "motion": {"depth_m", "speed_m_s", "hold_s", "retraction_speed_m_s", "start_m", "acceleration_m_s2", "rest_s"},
@@ -54,6 +56,7 @@ INTERACTIVE_KEYS = {"needle": ({"mode", "lead_mm_per_turn", "z0_m"}, {"mode", "l
 # A lead screw turned by the fingers: 2-10 mm of needle travel per turn; a syringe driver's plunger
 # screw 0.1-5 mm per turn (docs/interactive.md).
 LEAD_RANGE_MM_PER_TURN = {"needle": (2.0, 10.0), "syringe": (0.1, 5.0)}
+FAMILY_NAME = re.compile(r"[a-z][a-z0-9_]*")  # part of file and folder names
 LIBRARY_PACKAGE = "bio2haptic.case_library"
 SOURCE_DIR = Path(__file__).resolve().parents[1] / "cases"  # the library in a checkout
 
@@ -84,6 +87,8 @@ class Case:
         The mapping from tissue signal to torque (``mode``, ``gain``, ``range``).
     controller : str
         The controller on the knob (default ``hhc``).
+    family : str or None
+        The family the case file declares it belongs to (``[case] family``), or None.
     """
 
     name: str
@@ -103,6 +108,7 @@ class Case:
     playback_s: float | None = None
     interactive: dict | None = None  # the [interactive] table, checked (see _interactive)
     path: Path | None = None  # the case file (an installed library's files are file-system paths too)
+    family: str | None = None
 
     def one_line(self) -> str:
         return f"{self.name:<28} {self.kind:<10} {self.title}"
@@ -164,6 +170,30 @@ def check_library() -> list[str]:
         raise ParameterError(f"the clinical-demo case library ({where}) holds no case files (*.toml); "
                              "reinstall bio2haptic")
     return names
+
+
+def families(cases: list[Case] | None = None) -> dict[str, list[Case]]:
+    """The families the cases declare (``[case] family``): family name -> its cases, by case name.
+
+    Parameters
+    ----------
+    cases : list of Case, optional
+        The cases to group (default: every case of :func:`check_library`).
+
+    Returns
+    -------
+    dict of str to list of Case
+        Every declared family, sorted by name; a case without ``family`` is in none.
+        :func:`bio2haptic.family_axis.family_cases` orders a family's members along the
+        input they differ in.
+    """
+    if cases is None:
+        cases = [load_case(name) for name in check_library()]
+    found: dict[str, list[Case]] = {}
+    for case in sorted(cases, key=lambda case: case.name):
+        if case.family is not None:
+            found.setdefault(case.family, []).append(case)
+    return dict(sorted(found.items()))
 
 
 def find_case(name_or_path: str | Path) -> Traversable:
@@ -244,6 +274,10 @@ def load_case(name_or_path: str | Path) -> Case:
     if playback is not None and (isinstance(playback, bool) or not isinstance(playback, (int, float))):
         raise ParameterError(f"{path} [render]: playback_s must be a number of seconds")
     interactive = _interactive(path, model["kind"], data["interactive"]) if "interactive" in data else None
+    family = case.get("family")
+    if family is not None and not (isinstance(family, str) and FAMILY_NAME.fullmatch(family)):
+        raise ParameterError(f"{path} [case]: family must be a name of lower-case letters, digits and underscores "
+                             f"(e.g. \"paper_infusion\"), got {family!r}")
     return Case(
         name=path.name.removesuffix(".toml"), title=str(case["title"]), context=str(case["context"]),
         sources=tuple(str(source) for source in sources), kind=model["kind"],
@@ -253,7 +287,7 @@ def load_case(name_or_path: str | Path) -> Case:
         needle_mechanisms=tuple(model["needle_mechanisms"]) if "needle_mechanisms" in model else None,
         overrides=dict(overrides), program=program, motion=dict(motion), scaling=dict(scaling),
         controller=controller, playback_s=None if playback is None else float(playback), interactive=interactive,
-        path=path,
+        path=path, family=family,
     )
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import cli_batch, cli_rig, cli_tools, interrupts, progress
 from .cli_common import check_actuator
-from .cases import Case, check_library, load_case
+from .cases import Case, load_case
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
 from .provenance import package_version
@@ -59,6 +59,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "several --Q values) also give family.csv and family.png with the discriminability check.",
     )
     render.add_argument("cases", nargs="*", metavar="CASE", help="case names (see 'bio2haptic cases') or .toml files")
+    render.add_argument("--family", metavar="NAME", help="the members of a family the case library declares, in "
+                        "the order of the input they differ in (see 'bio2haptic cases families')")
     render.add_argument("--Q", type=float, nargs="+", metavar="M3_S",
                         help="pump flow rate(s) [m^3/s] of an infusion case, e.g. 1e-10")
     render.add_argument("--kappa", type=float, nargs="+", metavar="M2",
@@ -118,9 +120,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     cli_rig.add_parsers(commands)
 
-    listing = commands.add_parser("cases", help="list the clinical-demo case library, or describe one case")
-    listing.add_argument("action", nargs="?", choices=["list", "show"], default="list")
-    listing.add_argument("name", nargs="?", help="the case to show")
+    cli_tools.add_cases(commands)
 
     identify = commands.add_parser(
         "identify",
@@ -202,16 +202,20 @@ def _infusion_cases(args: argparse.Namespace) -> list[Case]:
 def _render(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
-    if args.Q and args.cases:
-        raise ValueError("give case names or --Q/--kappa, not both")
-    if args.Q:
+    if sum(map(bool, (args.Q, args.cases, args.family))) > 1:
+        raise ValueError("give case names, --family or --Q/--kappa, not two of them")
+    if args.family:
+        from .family_axis import family_cases
+
+        cases = family_cases(args.family)
+    elif args.Q:
         cases = _infusion_cases(args)
     elif args.cases:
         cases = [load_case(name) for name in args.cases]
-        if args.playback_s is not None:
-            cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     else:
         raise ValueError("name a case (see 'bio2haptic cases') or give --Q and --kappa")
+    if not args.Q and args.playback_s is not None:
+        cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     if args.family_scaling and len(cases) < 2:
         raise ValueError("--family-scaling maps the members of a family: name at least two cases")
     check_actuator(args.actuator)
@@ -224,7 +228,7 @@ def _render(args: argparse.Namespace) -> None:
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
-    out = args.out or _family_folder([case.name for case in cases])
+    out = args.out or (Path(f"render_{args.family}") if args.family else _family_folder([case.name for case in cases]))
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
     family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed,
                                     scaling=args.family_scaling)
@@ -321,27 +325,6 @@ def _export_interactive(args: argparse.Namespace) -> None:
     print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
-def _cases(args: argparse.Namespace) -> None:
-    if args.action == "list":
-        for name in check_library():
-            print(load_case(name).one_line())
-        return
-    if not args.name:
-        raise ValueError("'bio2haptic cases show' needs a case name")
-    case = load_case(args.name)
-    print(f"{case.name}: {case.title}\n\n{case.context}\n")
-    print(f"kind            {case.kind}")
-    if case.kind != "needle":
-        print(f"infusion        {case.infusion_parameters}, overrides {case.overrides or 'none'}, "
-              f"program {[list(step) for step in case.program]}")
-    if case.kind != "infusion":
-        print(f"needle          {case.needle_parameters}, motion {case.motion}")
-    print(f"scaling         {case.scaling}")
-    print(f"controller      {case.controller}; playback {case.playback_s or 'real time'}")
-    print("sources         " + "\n                ".join(case.sources))
-    print(f"file            {case.path}")
-
-
 def _identify(args: argparse.Namespace) -> None:
     from .actuator.parameters import load_actuator_parameters
     from .actuator.plant import ActuatorModel
@@ -429,7 +412,7 @@ def _diagnose(args: argparse.Namespace) -> None:
 OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 
-COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
+COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study,
             "export-c": _export_c, "diagnose": _diagnose,
             "play": _play, **cli_rig.HANDLERS, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 

@@ -1,4 +1,4 @@
-"""Commands of the command line beside rendering: example-data, mechanisms, console."""
+"""Commands of the command line beside rendering: cases, example-data, mechanisms, console."""
 
 from __future__ import annotations
 
@@ -7,10 +7,59 @@ import importlib.util
 import os
 from pathlib import Path
 
+from .cases import check_library, families, load_case
 from .cli_common import load_key
 from .kinds import KINDS
 
 HANDLERS = {}  # command name -> handler, merged into bio2haptic.cli.COMMANDS
+
+
+# -- cases: the clinical-demo case library, its families, one case in words ------------------------
+def add_cases(commands) -> None:
+    """Add the ``cases`` command to the command line's subparsers.
+
+    Parameters
+    ----------
+    commands : argparse._SubParsersAction
+        The top-level parser's subcommands.
+    """
+    listing = commands.add_parser("cases", help="list the clinical-demo case library, its families, or describe one "
+                                  "case")
+    listing.add_argument("action", nargs="?", choices=["list", "show", "families"], default="list")
+    listing.add_argument("name", nargs="?", help="the case to show")
+
+
+def _cases(args: argparse.Namespace) -> None:
+    if args.action == "list":
+        for name in check_library():
+            print(load_case(name).one_line())
+        return
+    if args.action == "families":
+        from .family_axis import family_axis, family_cases
+
+        for family in families():
+            members = family_cases(family)
+            print(f"{family:<28} {', '.join(case.name for case in members)}  ({family_axis(members).reason})")
+        return
+    if not args.name:
+        raise ValueError("'bio2haptic cases show' needs a case name")
+    case = load_case(args.name)
+    print(f"{case.name}: {case.title}\n\n{case.context}\n")
+    print(f"kind            {case.kind}")
+    if case.kind != "needle":
+        print(f"infusion        {case.infusion_parameters}, overrides {case.overrides or 'none'}, "
+              f"program {[list(step) for step in case.program]}")
+    if case.kind != "infusion":
+        print(f"needle          {case.needle_parameters}, motion {case.motion}")
+    print(f"scaling         {case.scaling}")
+    print(f"controller      {case.controller}; playback {case.playback_s or 'real time'}")
+    if case.family:
+        print(f"family          {case.family} (bio2haptic render --family {case.family})")
+    print("sources         " + "\n                ".join(case.sources))
+    print(f"file            {case.path}")
+
+
+HANDLERS["cases"] = _cases
 
 
 # -- example-data: recordings made by the models, for the README's commands -----------------------

@@ -17,10 +17,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from .cases import Case
+from kernel.validation import ParameterError
+
+from .cases import Case, families
 from .tissue import case_parameters
 
-__all__ = ["FamilyAxis", "family_axis", "case_inputs_flat"]
+__all__ = ["FamilyAxis", "family_axis", "family_cases", "case_inputs_flat"]
 
 LOG_SPAN = 10.0  # max/min at or above this: a log axis (the values span a decade)
 SAME_RELATIVE = 1e-9  # numbers closer than this (relative) are the same input
@@ -123,3 +125,33 @@ def family_axis(cases: list[Case]) -> FamilyAxis:
     values = tuple(float(value) for value in values)
     log = min(values) > 0.0 and max(values) / min(values) >= LOG_SPAN
     return FamilyAxis(key, LABELS.get(key, key), values, log, f"only {key} differs between the members")
+
+
+def family_cases(family: str, cases: list[Case] | None = None) -> list[Case]:
+    """The members of a family the case library declares, ordered along the input they differ in.
+
+    ``render --family NAME`` and the console's library read families here, so both show the
+    same members in the same order: by the axis value when one number differs (neighbours
+    are then the levels a hand compares), by name otherwise.
+
+    Parameters
+    ----------
+    family : str
+        A family name (``[case] family`` of its members).
+    cases : list of Case, optional
+        The cases to look in (default: the case library, see :func:`bio2haptic.cases.families`).
+
+    Raises
+    ------
+    ParameterError
+        When no case declares ``family``, naming the families there are.
+    """
+    declared = families(cases)
+    if family not in declared:
+        known = ", ".join(declared) or "none"
+        raise ParameterError(f"unknown family {family!r}; the case library declares: {known}")
+    members = declared[family]
+    axis = family_axis(members) if len(members) > 1 else None
+    if axis is None or axis.values is None:
+        return members
+    return [member for _, member in sorted(zip(axis.values, members), key=lambda pair: pair[0])]

@@ -50,9 +50,11 @@ def test_every_library_case_renders_with_a_perceptual_report(tmp_path, name):
     assert all(check["values"]["jnd_steps"] > 1.0 for check in features)
 
 
-def test_the_papers_three_flows_are_not_discriminable_with_a_physical_gain(tmp_path, capsys):
-    assert main(["render", "infusion_low", "infusion_medium", "infusion_high", "--out", str(tmp_path)]) == 0
-    family = pd.read_csv(tmp_path / "family.csv")
+def test_the_papers_three_flows_are_not_discriminable_with_a_physical_gain(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["render", "--family", "paper_infusion"]) == 0  # the family the library declares, by Q
+    family = pd.read_csv(tmp_path / "render_paper_infusion" / "family.csv")
+    assert family.case.tolist() == ["infusion_low", "infusion_medium", "infusion_high"]
     steps = family.plateau_Nmm.diff().dropna() / family.plateau_Nmm.iloc[:-1].to_numpy()
     assert (steps > 0).all() and (steps < 0.127).all()  # ordered, but each step below one torque JND
     assert family["flow.Q_peak_m3_s"].tolist() == [5e-11, 1e-10, 1.5e-10]  # the input the figure plots along
@@ -80,6 +82,9 @@ def test_render_refuses_to_overwrite_without_force(tmp_path, capsys):
     (["render"], "name a case"),
     (["render", "needle_fast", "--seed", "-1"], "--seed must be a non-negative integer, got -1"),
     (["cases", "show", "needle_fst"], "did you mean needle_fast"),
+    (["render", "--family", "paper_infusoin"], "unknown family 'paper_infusoin'; the case library declares: "
+                                               "cannula_size, needle_speed, paper_infusion"),
+    (["render", "--family", "paper_infusion", "infusion_low"], "give case names, --family or --Q/--kappa, not two"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(tmp_path, arguments, words):
     completed = run_cli(*arguments, "--out", str(tmp_path / "o")) if arguments[0] == "render" else run_cli(*arguments)
@@ -99,6 +104,8 @@ def test_bad_input_gives_one_line_and_exit_2(tmp_path, arguments, words):
     (lambda text: text.replace('kind = "infusion"', 'kind = "infusion"\nneedle_mechanisms = ["tissue_relaxation"]'),
      "needle_mechanisms applies to needle and procedure cases"),
     (lambda text: text.replace("[600.0, 5e-11, 5e-11]", "[600.0, 0.0, 0.0]"), "never infuses"),
+    (lambda text: text.replace('family = "paper_infusion"', 'family = "Paper infusion"'),
+     "[case]: family must be a name of lower-case letters, digits and underscores"),
 ])
 def test_bad_case_files_are_named(tmp_path, edit, words):
     text = load_case("infusion_low").path.read_text()
@@ -129,6 +136,12 @@ def test_cases_lists_and_shows(capsys):
     assert len(listing) == len(case_names()) >= 10
     assert main(["cases", "show", "full_procedure"]) == 0
     assert "procedure" in capsys.readouterr().out
+    assert main(["cases", "show", "infusion_high"]) == 0
+    assert "family          paper_infusion (bio2haptic render --family paper_infusion)" in capsys.readouterr().out
+    assert main(["cases", "families"]) == 0
+    families = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert sorted(families) == ["cannula_size", "needle_speed", "paper_infusion"]
+    assert "infusion_low, infusion_medium, infusion_high  (only flow.Q_peak_m3_s differs" in families["paper_infusion"]
 
 
 def test_render_takes_another_actuator_parameter_set_and_says_which(tmp_path, capsys):

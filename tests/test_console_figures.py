@@ -10,7 +10,8 @@ pytest.importorskip("bokeh", reason="the console needs bokeh (pip install '.[con
 
 from bio2haptic.cases import load_case  # noqa: E402
 from bio2haptic.console.figures import FigureCache, family_members  # noqa: E402
-from bio2haptic.console.library_view import load_library  # noqa: E402
+from bio2haptic.console.library_view import case_tags, load_library  # noqa: E402
+from bio2haptic.family_axis import family_cases  # noqa: E402
 from bio2haptic.console.runner import _flags, knob_state  # noqa: E402
 
 
@@ -53,19 +54,28 @@ def test_a_case_figure_is_drawn_once_and_a_changed_case_gets_its_own(tmp_path):
     cache.close()
 
 
-def test_a_family_figure_holds_the_family_and_a_bad_case_gets_one_line(tmp_path):
+def test_a_family_is_what_the_library_declares_in_the_order_render_uses(tmp_path):
     library = load_library()
     members = family_members(load_case("infusion_low"), library)
-    names = [case.name for case in members]
-    assert {"infusion_low", "infusion_medium", "infusion_high"} <= set(names)
-    assert all(name.startswith("infusion_") for name in names)
+    # the paper's three flows, ordered by Q; not every case whose name starts with "infusion"
+    assert [case.name for case in members] == ["infusion_low", "infusion_medium", "infusion_high"]
+    assert members == family_cases("paper_infusion", library)  # the members render --family renders
+    assert [case.name for case in family_members(load_case("cannula_large"), library)] == ["cannula_small",
+                                                                                            "cannula_large"]
+    assert family_members(load_case("infusion_grey_matter"), library) == [load_case("infusion_grey_matter")]
+    tags = case_tags(load_case("infusion_medium"))
+    assert "family:paper_infusion" in tags and "family:infusion" not in tags
+    assert not any(tag.startswith("family:") for tag in case_tags(load_case("full_procedure")))
 
+
+def test_a_family_figure_is_drawn_and_a_bad_case_gets_one_line(tmp_path):
+    members = family_members(load_case("infusion_low"), load_library())
     cache = FigureCache(tmp_path / "figures")
     page = Page()
     cache.family_figure(members, page, page.done)
     assert page.answered.wait(120)
     path, error = page.answers[0]
-    assert error == "" and path.name.startswith("family_infusion_") and path.stat().st_size > 5000
+    assert error == "" and path.name.startswith("family_paper_infusion_") and path.stat().st_size > 5000
 
     broken = dataclasses.replace(load_case("infusion_low"), overrides={"permeability_m2": -1.0})
     path, error = ask(cache, broken)

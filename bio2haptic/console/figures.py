@@ -43,9 +43,11 @@ def case_hash(case: Case) -> str:
 
 
 def family_members(case: Case, cases: list[Case]) -> list[Case]:
-    """The cases of ``case``'s family (its name's first word, as the library's ``family:`` tag)."""
-    family = case.name.split("_")[0]
-    return [other for other in cases if other.name.split("_")[0] == family]
+    """The members of the family ``case`` declares (``[case] family``), ordered as ``render --family`` orders
+    them (:func:`bio2haptic.family_axis.family_cases`); ``[case]`` alone when it declares none."""
+    from ..family_axis import family_cases
+
+    return family_cases(case.family, cases) if case.family else [case]
 
 
 def draw_case(path: Path, case: Case, reference, checks) -> None:
@@ -72,17 +74,28 @@ def draw_case(path: Path, case: Case, reference, checks) -> None:
 
 
 def draw_family(path: Path, family: str, members: list) -> None:
-    """The family's torque references on one axis and their tissue signals on the next, one colour each."""
+    """The family's torque references on one axis and their tissue signals on the next, one colour each.
+
+    Each member is labelled with the value of the one input the members differ in
+    (:func:`bio2haptic.family_axis.family_axis`), the title says which input that is.
+    """
+    from ..family_axis import family_axis
+
+    along = family_axis([case for case, _, _ in members])
+    unit = along.label[along.label.find("[") + 1:-1] if along.label.endswith("]") else ""
     figure, (left, right) = plots.new_figure(1, 2, figsize=FAMILY_IN)
-    for (case, reference, checks), colour in zip(members, plots.line_colours(len(members))):
+    for index, ((case, reference, checks), colour) in enumerate(zip(members, plots.line_colours(len(members)))):
         every = max(1, reference.t_s.size // 2000)
         t = reference.t_s[::every]
-        left.plot(t, reference.torque_Nmm[::every], color=colour, lw=1.1, label=f"{case.name} ({overall(checks)})")
+        value = f", {along.values[index]:.3g} {unit}".rstrip() if along.values is not None else ""
+        left.plot(t, reference.torque_Nmm[::every], color=colour, lw=1.1,
+                  label=f"{case.name}{value} ({overall(checks)})")
         right.plot(t, reference.signal[::every], color=colour, lw=1.1)
     units = sorted({reference.scaling.unit for _, reference, _ in members})
     left.set_title(f"family {family}: torque references", fontsize=8)
     left.set_ylabel("T_ref [N mm]", fontsize=7)
-    right.set_title("tissue signals", fontsize=8)
+    right.set_title(f"tissue signals; members differ in {along.label}" if along.values is not None else
+                    f"tissue signals; {along.reason}", fontsize=8)
     right.set_ylabel(f"tissue signal [{', '.join(units)}]", fontsize=7)
     for axis in (left, right):
         axis.set_xlabel("playback t [s]", fontsize=7)
@@ -107,7 +120,7 @@ class FigureCache:
 
     def family_path(self, members: list[Case]) -> Path:
         digest = hashlib.sha256("".join(case_hash(case) for case in members).encode()).hexdigest()[:12]
-        return self.folder / f"family_{members[0].name.split('_')[0]}_{digest}.png"
+        return self.folder / f"family_{members[0].family}_{digest}.png"
 
     def _prepared(self, case: Case) -> tuple:
         from ..pipeline import prepare_reference
@@ -132,7 +145,7 @@ class FigureCache:
 
     def family_figure(self, members: list[Case], doc, done) -> None:
         """``done(path, error_line)`` once the figure of the family ``members`` exists."""
-        family = members[0].name.split("_")[0]
+        family = members[0].family
         self._ask(self.family_path(members),
                   lambda target: draw_family(target, family, [self._prepared(case) for case in members]), doc, done)
 

@@ -40,10 +40,11 @@ def case_tags(case: Case) -> list[str]:
     Returns
     -------
     list of str
-        Its kind, ``family:``, ``controller:`` and ``scaling:`` tags, its parameter sets and
-        ``interactive`` when it has an interactive section.
+        Its kind, ``family:`` (the family its file declares, if any), ``controller:`` and
+        ``scaling:`` tags, its parameter sets and ``interactive`` when it has an interactive
+        section.
     """
-    tags = [case.kind, f"family:{case.name.split('_')[0]}", f"controller:{case.controller}",
+    tags = [case.kind, *([f"family:{case.family}"] if case.family else []), f"controller:{case.controller}",
             f"scaling:{case.scaling.get('mode', 'physical')}"]
     if case.kind != "needle":
         tags.append(case.infusion_parameters)
@@ -167,7 +168,7 @@ class LibraryView:
         """The case's figure and its family's beside it, each "rendering" until drawn."""
         members = family_members(case, self.cases)
         self.case_figure.text = f"<i>rendering the figure of {escape(case.name)} ...</i>"
-        self.family_figure.text = (f"<i>rendering the family {escape(case.name.split('_')[0])} "
+        self.family_figure.text = (f"<i>rendering the family {escape(str(case.family))} "
                                    f"({len(members)} cases) ...</i>" if len(members) > 1 else "")
         self.figures.case_figure(case, self.doc, lambda path, error: self._drawn(self.case_figure, case, path, error))
         if len(members) > 1:
