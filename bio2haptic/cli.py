@@ -82,8 +82,8 @@ def _build_parser() -> argparse.ArgumentParser:
                         "share, so members a hand can tell apart stay apart (default: each case's own scaling)")
     render.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
-    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>, for a family "
-                        "render_<case>_<case>...)")
+    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>; for several "
+                        "cases render_<case>_<case>..., for --family render_<family>)")
     render.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     play = commands.add_parser(
@@ -139,7 +139,10 @@ def _build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     diagnosis = commands.add_parser(
-        "diagnose", help="where a recording departs from its model, which physics is missing, and the refit with it")
+        "diagnose", help="where a recording departs from its model, which physics is missing, and the refit with it",
+        description="Refits the model's parameters to the recording, locates where it departs from the model "
+        "(time windows, phases, regimes), names the mechanism the model left out from its library, refits with it "
+        "and scores the gain on held-out data (docs/diagnosis.md). Try it on 'bio2haptic example-data examples'.")
     diagnosis.add_argument("recording", type=Path, help="CSV, TDMS or Parquet with unit-suffixed columns")
     source = diagnosis.add_mutually_exclusive_group(required=True)
     source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
@@ -160,7 +163,8 @@ def _build_parser() -> argparse.ArgumentParser:
         help="loops and hysteresis metrics of the actuator model from 16 Hz to 20 kHz carrier",
         description="The seed paper's PWM-frequency study (Fig. 4(a)) on the actuator model.",
     )
-    study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml")
+    study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
+                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
     study.add_argument("--out", type=Path, default=Path("pwm_study"), help="output folder (default pwm_study)")
     study.add_argument("--force", action="store_true", help="overwrite existing outputs")
     for name in PROGRESS_COMMANDS:

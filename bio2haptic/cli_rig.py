@@ -23,7 +23,8 @@ def add_parsers(commands) -> None:
     )
     rig.add_argument("--listen", default="127.0.0.1:9870", metavar="HOST:PORT", help="default 127.0.0.1:9870")
     rig.add_argument("--key-file", type=Path, default=None, help="pre-shared key (default: $BIO2HAPTIC_RIG_KEY)")
-    rig.add_argument("--controller", choices=CONTROLLER_NAMES, default="hhc")
+    rig.add_argument("--controller", choices=CONTROLLER_NAMES, default="hhc",
+                     help="the controller the rig runs on the knob model (default hhc)")
     rig.add_argument("--seed", type=int, default=0, help="sensor noise seed of each stream")
     rig.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")

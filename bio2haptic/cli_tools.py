@@ -24,9 +24,13 @@ def add_cases(commands) -> None:
         The top-level parser's subcommands.
     """
     listing = commands.add_parser("cases", help="list the clinical-demo case library, its families, or describe one "
-                                  "case")
-    listing.add_argument("action", nargs="?", choices=["list", "show", "families"], default="list")
-    listing.add_argument("name", nargs="?", help="the case to show")
+                                  "case", description="'cases' (or 'cases list'): every case, its kind and title; "
+                                  "'cases show NAME': one case in words, its parameters and file; 'cases families': "
+                                  "the families the library declares and the input their members differ in. Names "
+                                  "are looked up in ./cases first, then in the installed library.")
+    listing.add_argument("action", nargs="?", choices=["list", "show", "families"], default="list",
+                         help="list (default), show or families")
+    listing.add_argument("name", nargs="?", help="the case to show (with show)")
 
 
 def _cases(args: argparse.Namespace) -> None:
