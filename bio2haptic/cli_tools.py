@@ -88,7 +88,7 @@ def _example_data(args: argparse.Namespace) -> None:
     from .example_data import write_example_data
 
     files = write_example_data(args.folder, force=args.force)
-    print(f"wrote           {len(files)} files in {args.folder}: {', '.join(path.name for path in files)}")
+    print(f"wrote           {len(files)} files in {args.folder}: {', '.join(str(path.relative_to(args.folder)) for path in files)}")
     print(f"see             {args.folder / 'README.txt'}")
 
 
