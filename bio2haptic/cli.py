@@ -398,10 +398,11 @@ def _diagnose(args: argparse.Namespace) -> None:
     for window in significant(d.mismatch)[:5]:
         print(f"mismatch        {window.t_start_s:.4g}-{window.t_end_s:.4g} s  {window.phase or '':<20} "
               f"{window.regime:<40} {100 * window.share_of_error:4.0f} % of the error")
-    print(f"{'candidate':<40} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
-    for model, evidence, accepted in d.candidates:
-        name = "+".join(sorted(model.mechanisms - d.baseline.mechanisms))
-        print(f"{name:<40} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
+    names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms)) for model, _, _ in d.candidates]
+    width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column
+    print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
+    for name, (model, evidence, accepted) in zip(names, d.candidates):
+        print(f"{name:<{width}} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
     print()
     print(textwrap.fill(d.explanation, 100))
     record = (diagnosis_provenance(args.recording, case=args.case, holdout_path=args.holdout)
