@@ -95,7 +95,7 @@ def draw_family(path: Path, family: str, members: list) -> None:
     left.set_title(f"family {family}: torque references", fontsize=8)
     left.set_ylabel("T_ref [N mm]", fontsize=7)
     right.set_title(f"tissue signals; members differ in {along.label}" if along.values is not None else
-                    f"tissue signals; {along.reason}", fontsize=8)
+                    f"tissue signals; {along.reason.split(' (')[0]}", fontsize=8)  # the list of inputs is long
     right.set_ylabel(f"tissue signal [{', '.join(units)}]", fontsize=7)
     for axis in (left, right):
         axis.set_xlabel("playback t [s]", fontsize=7)
