@@ -99,7 +99,7 @@ def write_csv(path: Path, table: pd.DataFrame, digits: int = 7) -> None:
     doubled) by pandas' ``to_csv``, so ``pandas.read_csv`` gives it back unchanged. Integers
     are written as integers, booleans as 1 and 0, missing values as ``nan``. A table of
     floats only (a closed-loop run) is written by ``numpy.savetxt`` instead: the same bytes
-    as pandas' ``float_format``, three times faster (benchmarks/csv_write.py). The caller
+    as pandas' ``float_format``, about twice as fast (benchmarks/csv_write.py). The caller
     stages ``path`` (:mod:`bio2haptic.atomic`) when the file must appear whole or not at all.
 
     Parameters
@@ -118,7 +118,7 @@ def write_csv(path: Path, table: pd.DataFrame, digits: int = 7) -> None:
             table.head(0).to_csv(handle, index=False, quoting=csv.QUOTE_MINIMAL, lineterminator="\n")  # the header
             np.savetxt(handle, table.to_numpy(), fmt=number, delimiter=",")
         return
-    formats = {}  # floats formatted here: twice as fast as to_csv's float_format, the same text
+    formats = {}  # floats formatted here: faster than to_csv's float_format (1.3x on reference.csv), the same text
     for name, kind in zip(table.columns, kinds):
         if kind == "f":
             formats[name] = [number % value for value in table[name].tolist()]
