@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import cli_batch, cli_rig, cli_tools, interrupts, progress
 from .cli_common import check_actuator
-from .cases import Case, check_library, load_case
+from .cases import Case, load_case
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
 from .provenance import package_version
@@ -59,6 +59,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "several --Q values) also give family.csv and family.png with the discriminability check.",
     )
     render.add_argument("cases", nargs="*", metavar="CASE", help="case names (see 'bio2haptic cases') or .toml files")
+    render.add_argument("--family", metavar="NAME", help="the members of a family the case library declares, in "
+                        "the order of the input they differ in (see 'bio2haptic cases families')")
     render.add_argument("--Q", type=float, nargs="+", metavar="M3_S",
                         help="pump flow rate(s) [m^3/s] of an infusion case, e.g. 1e-10")
     render.add_argument("--kappa", type=float, nargs="+", metavar="M2",
@@ -80,8 +82,8 @@ def _build_parser() -> argparse.ArgumentParser:
                         "share, so members a hand can tell apart stay apart (default: each case's own scaling)")
     render.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
-    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>, for a family "
-                        "render_<case>_<case>...)")
+    render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>; for several "
+                        "cases render_<case>_<case>..., for --family render_<family>)")
     render.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     play = commands.add_parser(
@@ -118,9 +120,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     cli_rig.add_parsers(commands)
 
-    listing = commands.add_parser("cases", help="list the clinical-demo case library, or describe one case")
-    listing.add_argument("action", nargs="?", choices=["list", "show"], default="list")
-    listing.add_argument("name", nargs="?", help="the case to show")
+    cli_tools.add_cases(commands)
 
     identify = commands.add_parser(
         "identify",
@@ -139,7 +139,10 @@ def _build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     diagnosis = commands.add_parser(
-        "diagnose", help="where a recording departs from its model, which physics is missing, and the refit with it")
+        "diagnose", help="where a recording departs from its model, which physics is missing, and the refit with it",
+        description="Refits the model's parameters to the recording, locates where it departs from the model "
+        "(time windows, phases, regimes), names the mechanism the model left out from its library, refits with it "
+        "and scores the gain on held-out data (docs/diagnosis.md). Try it on 'bio2haptic example-data examples'.")
     diagnosis.add_argument("recording", type=Path, help="CSV, TDMS or Parquet with unit-suffixed columns")
     source = diagnosis.add_mutually_exclusive_group(required=True)
     source.add_argument("--case", help="an infusion or needle case (name or TOML): its parameters and mechanisms")
@@ -160,7 +163,8 @@ def _build_parser() -> argparse.ArgumentParser:
         help="loops and hysteresis metrics of the actuator model from 16 Hz to 20 kHz carrier",
         description="The seed paper's PWM-frequency study (Fig. 4(a)) on the actuator model.",
     )
-    study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml")
+    study.add_argument("--actuator", default="mrf_knob", metavar="NAME|FILE.toml",
+                       help="the knob's actuator parameter set: mrf_knob (default), mrf_knob_calibrated, or a file")
     study.add_argument("--out", type=Path, default=Path("pwm_study"), help="output folder (default pwm_study)")
     study.add_argument("--force", action="store_true", help="overwrite existing outputs")
     for name in PROGRESS_COMMANDS:
@@ -202,16 +206,20 @@ def _infusion_cases(args: argparse.Namespace) -> list[Case]:
 def _render(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
-    if args.Q and args.cases:
-        raise ValueError("give case names or --Q/--kappa, not both")
-    if args.Q:
+    if sum(map(bool, (args.Q, args.cases, args.family))) > 1:
+        raise ValueError("give case names, --family or --Q/--kappa, not two of them")
+    if args.family:
+        from .family_axis import family_cases
+
+        cases = family_cases(args.family)
+    elif args.Q:
         cases = _infusion_cases(args)
     elif args.cases:
         cases = [load_case(name) for name in args.cases]
-        if args.playback_s is not None:
-            cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     else:
         raise ValueError("name a case (see 'bio2haptic cases') or give --Q and --kappa")
+    if not args.Q and args.playback_s is not None:
+        cases = [dataclasses.replace(case, playback_s=args.playback_s) for case in cases]
     if args.family_scaling and len(cases) < 2:
         raise ValueError("--family-scaling maps the members of a family: name at least two cases")
     check_actuator(args.actuator)
@@ -224,7 +232,7 @@ def _render(args: argparse.Namespace) -> None:
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
         return
-    out = args.out or _family_folder([case.name for case in cases])
+    out = args.out or (Path(f"render_{args.family}") if args.family else _family_folder([case.name for case in cases]))
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
     family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed,
                                     scaling=args.family_scaling)
@@ -321,27 +329,6 @@ def _export_interactive(args: argparse.Namespace) -> None:
     print(f"build           cc -std=c99 -O2 {out}/example_main.c {out}/interactive.c {out}/interactive_core.c -lm")
 
 
-def _cases(args: argparse.Namespace) -> None:
-    if args.action == "list":
-        for name in check_library():
-            print(load_case(name).one_line())
-        return
-    if not args.name:
-        raise ValueError("'bio2haptic cases show' needs a case name")
-    case = load_case(args.name)
-    print(f"{case.name}: {case.title}\n\n{case.context}\n")
-    print(f"kind            {case.kind}")
-    if case.kind != "needle":
-        print(f"infusion        {case.infusion_parameters}, overrides {case.overrides or 'none'}, "
-              f"program {[list(step) for step in case.program]}")
-    if case.kind != "infusion":
-        print(f"needle          {case.needle_parameters}, motion {case.motion}")
-    print(f"scaling         {case.scaling}")
-    print(f"controller      {case.controller}; playback {case.playback_s or 'real time'}")
-    print("sources         " + "\n                ".join(case.sources))
-    print(f"file            {case.path}")
-
-
 def _identify(args: argparse.Namespace) -> None:
     from .actuator.parameters import load_actuator_parameters
     from .actuator.plant import ActuatorModel
@@ -411,10 +398,11 @@ def _diagnose(args: argparse.Namespace) -> None:
     for window in significant(d.mismatch)[:5]:
         print(f"mismatch        {window.t_start_s:.4g}-{window.t_end_s:.4g} s  {window.phase or '':<20} "
               f"{window.regime:<40} {100 * window.share_of_error:4.0f} % of the error")
-    print(f"{'candidate':<40} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
-    for model, evidence, accepted in d.candidates:
-        name = "+".join(sorted(model.mechanisms - d.baseline.mechanisms))
-        print(f"{name:<40} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
+    names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms)) for model, _, _ in d.candidates]
+    width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column
+    print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
+    for name, (model, evidence, accepted) in zip(names, d.candidates):
+        print(f"{name:<{width}} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
     print()
     print(textwrap.fill(d.explanation, 100))
     record = (diagnosis_provenance(args.recording, case=args.case, holdout_path=args.holdout)
@@ -429,7 +417,7 @@ def _diagnose(args: argparse.Namespace) -> None:
 OWN_INTERRUPT_HANDLING = ("stream", "rig-sim", "console")
 
 
-COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study, "cases": _cases,
+COMMANDS = {"render": _render, "identify": _identify, "pwm-study": _pwm_study,
             "export-c": _export_c, "diagnose": _diagnose,
             "play": _play, **cli_rig.HANDLERS, **cli_batch.HANDLERS, **cli_tools.HANDLERS}
 
