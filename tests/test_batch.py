@@ -394,6 +394,28 @@ def test_workers_are_warmed_up_also_those_that_join_later():
         assert list(client.run(eval, KNOBS).values()) == [1, 1]
 
 
+POOLS = "[pool['num_threads'] for pool in __import__('threadpoolctl').threadpool_info()]"
+PROFILER = "__import__('dask').config.get('distributed.worker.profile.enabled')"
+
+
+def test_the_commands_local_workers_run_one_thread_and_blas_pools_at_one(monkeypatch):
+    """Also when the command's environment asks for two: a value there wins over Dask's own default of one."""
+    from bio2haptic.batch.threads import THREAD_VARIABLES
+
+    for name in THREAD_VARIABLES:
+        monkeypatch.setenv(name, "2")
+    with batch_cluster.dask_client(workers=2) as client:  # the cluster the commands build
+        client.wait_for_workers(2, timeout=120)
+        deadline = time.monotonic() + 60.0  # a worker that registered late runs the plugin as it registers
+        while any(set(counts) != {1} for counts in client.run(eval, POOLS).values()) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        pools = client.run(eval, POOLS)
+        assert len(pools) == 2 and all(counts and set(counts) == {1} for counts in pools.values()), pools
+        workers = client.scheduler_info(n_workers=-1)["workers"].values()
+        assert [worker["nthreads"] for worker in workers] == [1, 1]
+        assert list(client.run(eval, PROFILER).values()) == [False, False]
+
+
 def test_blind_cases_through_a_manifest_score_as_they_do_in_process(tmp_path, scheduler):
     """The blind benchmark's files, manifest and reports give the results of run_case (verdict, IoU, ratio)."""
     from dask.distributed import Client

@@ -2,7 +2,8 @@
 
 A local cluster has one single-threaded worker process per core (``processes=True``,
 ``threads_per_worker=1``): the models hold the GIL and the compiled step functions are
-not shared between threads. An existing cluster is reached by its scheduler's address
+not shared between threads. Every worker process, local or not, runs its BLAS and OpenMP
+pools at one thread, and a local one runs without Dask's profiler (:mod:`.threads`). An existing cluster is reached by its scheduler's address
 (``tcp://HOST:8786``, started with ``dask scheduler`` and ``dask worker``; see
 ``docs/batch.md``); its workers need bio2haptic installed, and nothing else of this
 machine: the work they are sent carries its own inputs.
@@ -15,6 +16,8 @@ import os
 from contextlib import contextmanager
 
 from kernel.validation import ParameterError
+
+from .threads import LOCAL_WORKER_CONFIG, PinThreads
 
 CONNECT_TIMEOUT_S = 10.0
 # Memory of each local worker: Dask pauses a worker at 80 % of it and restarts one that passes 95 %
@@ -66,6 +69,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *, pro
     ------
     dask.distributed.Client
     """
+    import dask
     from dask.distributed import Client, LocalCluster
 
     check_workers(workers)
@@ -78,15 +82,19 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *, pro
             reason = str(error).splitlines()[0] if str(error) else type(error).__name__
             raise ParameterError(f"cannot reach the Dask scheduler at {scheduler!r}: {reason}") from None
         try:
+            client.register_plugin(PinThreads())
             yield client
         finally:
             client.close()
         return
     count = workers or default_workers()
-    with LocalCluster(n_workers=count, threads_per_worker=1, processes=processes, dashboard_address=":0",
-                      memory_limit=WORKER_MEMORY, silence_logs=logging.ERROR) as cluster:
-        with Client(cluster) as client:
-            yield client
+    with dask.config.set(LOCAL_WORKER_CONFIG):
+        cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=processes, dashboard_address=":0",
+                               memory_limit=WORKER_MEMORY, silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as client:
+        if processes:  # threads of this process (tests) keep this process's pools as they are
+            client.register_plugin(PinThreads())
+        yield client
 
 
 def worker_count(client) -> int:
