@@ -119,6 +119,7 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
         assert report["provenance"]["inputs"] == {"recording": {"path": str(recordings / name),
                                                                 "sha256": row["sha256"]}}
         assert report["batch"]["kind"] == "damper"
+        assert 0.0 < row["cpu_seconds"] == report["batch"]["cpu_seconds"]  # the worker's CPU time, measured
         assert row["rmse_nominal_holdout"] == pytest.approx(report["baseline"]["rmse_holdout"], rel=1e-12)
         assert row["rmse_unit"] == "N"
     lagging = table.loc["lagging.csv"]
@@ -137,6 +138,7 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
     table = _table(out)
     assert (table.drop(index="broken.csv")["status"] == "reused").all()
     assert table.loc["lagging.csv", "verdict"] == "field_lag"  # the table is rebuilt from the reports
+    assert table.loc["lagging.csv", "cpu_seconds"] == json.loads(before["lagging.json"])["batch"]["cpu_seconds"]
 
     # a recording whose file changed is diagnosed again; a fixed file now gets its report
     _write_recording(recordings / "plain.csv", ("field_lag",), seed=7)

@@ -44,7 +44,8 @@ TABLE = "diagnoses"  # diagnoses.parquet and diagnoses.csv
 UNITS = {"infusion": "Pa", "needle": "N", "actuator": "N mm", "damper": "N"}
 TABLE_COLUMNS = ("file", "holdout", "sha256", "status", "kind", "verdict", "mechanisms", "rmse_unit", "rmse_nominal_fit",
                  "rmse_nominal_holdout", "rmse_improved_holdout", "top_window_t_start_s", "top_window_t_end_s",
-                 "top_window_phase", "top_window_regime", "top_window_share_of_error", "seconds", "report", "error")
+                 "top_window_phase", "top_window_regime", "top_window_share_of_error", "seconds", "cpu_seconds", "report",
+                 "error")
 IN_FLIGHT_PER_WORKER = 2  # recordings sent ahead of the workers, so memory stays bounded
 
 
@@ -135,13 +136,14 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
     -------
     dict
         ``report`` (the report with the worker's provenance, no inputs yet) or None,
-        ``error`` (one line) or None, ``seconds`` [s].
+        ``error`` (one line) or None, ``seconds`` [s], ``cpu_seconds``: the worker process's CPU
+        time meanwhile [s] (all its threads; far below ``seconds`` when it waited for a core).
     """
     from bio2haptic.diagnose.report import report_dict, run_diagnosis
     from bio2haptic.tissue import case_parameters
     from bio2haptic.provenance import provenance
 
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     with tempfile.TemporaryDirectory(prefix="bio2haptic-batch-") as folder:
         recording = _write_inputs(folder, "recording", (name, data))
         case_path = _write_inputs(folder, "case", case)
@@ -155,9 +157,11 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
             for path, item, label in ((case_path, case, None), (holdout_path, holdout, holdout_shown)):
                 if path is not None:
                     message = message.replace(str(path), label or item[0])
-            return {"report": None, "error": message, "seconds": time.perf_counter() - started}
-    return {"report": report_dict(d, provenance(inputs={}, parameters=parameters, seed=None)), "error": None,
-            "seconds": time.perf_counter() - started}
+            return {"report": None, "error": message, "seconds": time.perf_counter() - started,
+                    "cpu_seconds": time.process_time() - cpu_started}
+    report = report_dict(d, provenance(inputs={}, parameters=parameters, seed=None))
+    return {"report": report, "error": None, "seconds": time.perf_counter() - started,
+            "cpu_seconds": time.process_time() - cpu_started}
 
 
 def _reusable(path: Path, sha: str, holdout_sha: str | None, subject: dict) -> dict | None:
@@ -176,11 +180,12 @@ def _reusable(path: Path, sha: str, holdout_sha: str | None, subject: dict) -> d
 
 
 def _row(job: Job, sha: str | None, status: str, report: dict | None, error: str | None,
-         seconds: float, out: Path) -> dict:
+         seconds: float, out: Path, cpu_seconds: float = math.nan) -> dict:
     nan = math.nan
     row = dict.fromkeys(TABLE_COLUMNS)
     row.update(file=str(job.recording), holdout=None if job.holdout is None else str(job.holdout), sha256=sha,
-               status=status, error=error, seconds=round(seconds, 3), rmse_nominal_fit=nan,
+               status=status, error=error, seconds=round(seconds, 3), cpu_seconds=round(cpu_seconds, 3),
+               rmse_nominal_fit=nan,
                rmse_nominal_holdout=nan, rmse_improved_holdout=nan, top_window_t_start_s=nan,
                top_window_t_end_s=nan, top_window_share_of_error=nan)
     if report is None:
@@ -192,7 +197,8 @@ def _row(job: Job, sha: str | None, status: str, report: dict | None, error: str
                mechanisms="+".join(improved["mechanisms"]) if improved else "", rmse_unit=UNITS[report["kind"]],
                rmse_nominal_fit=report["baseline"]["rmse_fit"], rmse_nominal_holdout=report["baseline"]["rmse_holdout"],
                rmse_improved_holdout=improved["rmse_holdout"] if improved else nan,
-               seconds=report.get("seconds", seconds), report=str(report_path(out, job.recording)))
+               seconds=report.get("seconds", seconds), report=str(report_path(out, job.recording)),
+               cpu_seconds=round(report["batch"].get("cpu_seconds", cpu_seconds), 3))
     if top is not None:
         row.update(top_window_t_start_s=top["t_start_s"], top_window_t_end_s=top["t_end_s"],
                    top_window_phase=top["phase"], top_window_regime=top["regime"],
@@ -210,7 +216,8 @@ def _finished(job: Job, sha: str, holdout_sha: str | None, outcome: dict, rows: 
     """The row of a returned diagnosis, and its report written with the inputs' provenance."""
     report = outcome["report"]
     if report is None:
-        rows[job.recording] = _row(job, sha, "failed", None, outcome["error"], outcome["seconds"], out)
+        rows[job.recording] = _row(job, sha, "failed", None, outcome["error"], outcome["seconds"], out,
+                                   outcome["cpu_seconds"])
         progress.step(job.recording.name, "failed")
         return
     inputs = {"recording": {"path": str(job.recording), "sha256": sha}}
@@ -220,7 +227,8 @@ def _finished(job: Job, sha: str, holdout_sha: str | None, outcome: dict, rows: 
         inputs["case"] = {"path": job.subject["case_file"], "sha256": job.subject["case_sha256"]}
     report["provenance"]["inputs"] = inputs
     report["batch"] = {"recording": str(job.recording),
-                       **({} if job.holdout is None else {"holdout": str(job.holdout)}), **job.subject}
+                       **({} if job.holdout is None else {"holdout": str(job.holdout)}), **job.subject,
+                       "cpu_seconds": round(outcome["cpu_seconds"], 3)}
     _write_report(report_path(out, job.recording), report)
     rows[job.recording] = _row(job, sha, "diagnosed", report, None, outcome["seconds"], out)
     progress.step(job.recording.name, "diagnosed")
@@ -234,7 +242,7 @@ def _gather(completed, sent: dict, send_next, rows: dict, progress: Progress, ou
             outcome = future.result()
         except Exception as error:  # the worker died or could not run the task
             outcome = {"report": None, "error": f"worker failed: {_one_line(error)}",
-                       "seconds": time.perf_counter() - when}
+                       "seconds": time.perf_counter() - when, "cpu_seconds": math.nan}
         finally:
             future.release()
         send_next()
