@@ -7,8 +7,10 @@
    2 worker processes: the time of each after its workers were warmed up (bio2haptic.batch.warmup,
    timed apart), the speed-up (goal >= 1.8x on 2 cores) with and without the warm-up, and
    whether both runs give the same verdicts, and the CPU time this process (which also
-   runs the local scheduler) spent meanwhile. The machine's load average is printed with
-   each number; --repeats N runs the pair N times.
+   runs the local scheduler) spent meanwhile, and the median recording's time and its worker's
+   CPU time (the table's seconds and cpu_seconds; benchmarks/batch_cpu.py splits the rest
+   into waiting for a core and blocked). The machine's load average is printed with each
+   number; --repeats N runs the pair N times.
 2. ``run_sweep`` of the medium infusion case over a Latin hypercube of Q and kappa (tissue
    signal, reference and perceptual checks at every point) on 2 workers (goal <= 120 s for
    1000 points).
@@ -60,7 +62,8 @@ def timed_batch(folder: Path, workers: int) -> dict:
         done, cpu = time.perf_counter(), time.process_time() - cpu
     # cpu: this process's CPU time in the batch (reading, hashing, sending, reports, and the local scheduler)
     return {"start_s": ready - started, "warm_s": warm_s, "work_s": done - warmed, "cpu_s": cpu, "load": load(),
-            "verdicts": dict(zip(result.table["file"], result.table["verdict"]))}
+            "verdicts": dict(zip(result.table["file"], result.table["verdict"])),
+            "per_recording": (result.table["seconds"].median(), result.table["cpu_seconds"].median())}
 
 
 def main() -> None:
@@ -81,7 +84,8 @@ def main() -> None:
                 print(f"diagnose-batch, {count} damper recordings, {workers} worker(s): {run['work_s']:.1f} s after "
                       f"the warm-up ({run['warm_s']:.1f} s; {run['start_s']:.1f} s to start the cluster; "
                       f"{run['cpu_s']:.1f} s CPU in this process: files, reports, the local scheduler); "
-                      f"{run['load']}", flush=True)
+                      f"per recording (median) {run['per_recording'][0]:.2f} s, of which the worker's CPU "
+                      f"{run['per_recording'][1]:.2f} s; {run['load']}", flush=True)
             one, two = runs[1][-1], runs[2][-1]
             print(f"speed-up 1 -> 2 workers: {one['work_s'] / two['work_s']:.2f}x after the warm-up (goal >= 1.8x), "
                   f"{(one['work_s'] + one['warm_s']) / (two['work_s'] + two['warm_s']):.2f}x with it; same verdicts: "
