@@ -1,11 +1,12 @@
 """Where a batch worker's time goes: wall time, CPU time and time waiting for a core, per damper recording.
 
-    python benchmarks/batch_cpu.py [--cases 16] [--workers 1 2] [--profiler on off]
+    python benchmarks/batch_cpu.py [--cases 16] [--workers 1 2] [--profiler on off] [--blas-threads 1]
 
 The blind benchmark's damper recordings (as benchmarks/batch.py writes them) are diagnosed
 by ``diagnose_bytes`` on the local cluster the commands build (bio2haptic.batch.cluster:
 single-threaded worker processes, BLAS pools pinned at one thread), with Dask's profiler
-on or off, after the warm-up. For each recording, inside its task: the wall time, the
+on or off, after the warm-up; ``--blas-threads 2`` also runs it with the workers' BLAS and
+OpenMP pools at two threads (not pinned), to see what they cost. For each recording, inside its task: the wall time, the
 worker process's CPU time (all its threads), its task thread's CPU time, and the time the
 task thread spent runnable but waiting for a core (Linux's /proc/thread-self/schedstat).
 Printed: the medians, the threads and BLAS pools of each worker, the CPU time of this
@@ -53,7 +54,7 @@ def steal_s() -> float:
     return int(open("/proc/stat").readline().split()[8]) / os.sysconf("SC_CLK_TCK")
 
 
-def run(folder: Path, workers: int, profiler: bool) -> str:
+def run(folder: Path, workers: int, profiler: bool, blas_threads: int) -> str:
     import logging
 
     import dask
@@ -63,13 +64,18 @@ def run(folder: Path, workers: int, profiler: bool) -> str:
     from bio2haptic.batch.threads import LOCAL_WORKER_CONFIG, PinThreads
     from bio2haptic.batch.warmup import warm_up
 
-    # the command's local cluster (cluster.dask_client), with the profiler as chosen
+    from bio2haptic.batch.threads import THREAD_VARIABLES
+
+    # the command's local cluster (cluster.dask_client), with the profiler and the pools as chosen; the
+    # workers' pools come from this process's environment (it wins over Dask's pre-spawn-environ)
+    os.environ.update(dict.fromkeys(THREAD_VARIABLES, str(blas_threads)))
     with dask.config.set({**LOCAL_WORKER_CONFIG, "distributed.worker.profile.enabled": profiler}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=":0",
                                memory_limit=WORKER_MEMORY, silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
-        client.register_plugin(PinThreads())
+        if blas_threads == 1:
+            client.register_plugin(PinThreads())
         warm_up(client, "diagnosis")
         files = sorted(folder.glob("*.csv"))
         load, steal, started, cpu = os.getloadavg()[0], steal_s(), time.perf_counter(), time.process_time()
@@ -80,7 +86,7 @@ def run(folder: Path, workers: int, profiler: bool) -> str:
     median = {key: statistics.median(result[key] for result in results)
               for key in ("wall_s", "process_cpu_s", "thread_cpu_s", "wait_s")}
     failed = sum(result["error"] is not None for result in results)
-    return (f"{workers} worker(s), profiler {'on' if profiler else 'off'}: {len(files)} recordings in {elapsed:.1f} s; "
+    return (f"{workers} worker(s), profiler {'on' if profiler else 'off'}, BLAS at {blas_threads}: {len(files)} recordings in {elapsed:.1f} s; "
             f"per recording (median) wall {median['wall_s']:.3f} s = task thread's CPU {median['thread_cpu_s']:.3f} s "
             f"+ waiting for a core {median['wait_s']:.3f} s + blocked "
             f"{median['wall_s'] - median['thread_cpu_s'] - median['wait_s']:.3f} s; worker process's CPU "
@@ -95,6 +101,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="local workers, one run each")
     parser.add_argument("--profiler", choices=("on", "off"), nargs="+", default=["on", "off"],
                         help="Dask's profiler in the workers, one run each")
+    parser.add_argument("--blas-threads", type=int, nargs="+", default=[1], help="threads of the workers' BLAS pools")
     args = parser.parse_args()
     sys.path.insert(0, str(Path(__file__).parent))
     from batch import write_recordings  # the same recordings as benchmarks/batch.py
@@ -103,9 +110,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         write_recordings(folder, args.cases)
-        for profiler in args.profiler:
-            for workers in args.workers:
-                print(run(folder, workers, profiler == "on"), flush=True)
+        for blas_threads in args.blas_threads:
+            for profiler in args.profiler:
+                for workers in args.workers:
+                    print(run(folder, workers, profiler == "on", blas_threads), flush=True)
 
 
 if __name__ == "__main__":

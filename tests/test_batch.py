@@ -9,6 +9,7 @@ sweep starts (and closes) its own local cluster, as the commands do by default.
 import hashlib
 import io
 import json
+import os
 import subprocess
 import sys
 import time
@@ -31,6 +32,12 @@ DURATION_S = 3.0  # a damper recording this long is diagnosed in about a second
 TRUTHS = {"plain.csv": (), "lagging.csv": ("field_lag",), "hysteretic.csv": ("hysteresis",)}
 
 
+# The cluster workers' environment: the profiler off as docs/batch.md says, and BLAS pools of two threads
+# asked for, as a lab's environment may, which the commands set back to one.
+WORKER_ENVIRON = {"DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False", "OPENBLAS_NUM_THREADS": "2",
+                  "OMP_NUM_THREADS": "2"}
+
+
 @pytest.fixture(scope="module")
 def scheduler(tmp_path_factory):
     """A scheduler and two workers as separate processes, started as docs/batch.md starts them on a cluster."""
@@ -43,7 +50,8 @@ def scheduler(tmp_path_factory):
         address = _scheduler_address(log)
         workers = subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nworkers", "2", "--nthreads",
                                     "1", "--memory-limit", batch_cluster.WORKER_MEMORY, "--dashboard-address", ":0"],
-                                   stderr=subprocess.DEVNULL)
+                                   stderr=subprocess.DEVNULL,
+                                   env={**os.environ, **WORKER_ENVIRON})
         from dask.distributed import Client
 
         with Client(address, timeout="30s") as client:
@@ -416,6 +424,20 @@ def test_the_commands_local_workers_run_one_thread_and_blas_pools_at_one(monkeyp
         workers = client.scheduler_info(n_workers=-1)["workers"].values()
         assert [worker["nthreads"] for worker in workers] == [1, 1]
         assert list(client.run(eval, PROFILER).values()) == [False, False]
+
+
+# the environment a worker process started with (later changes to os.environ do not show here)
+STARTED_WITH = "b'OPENBLAS_NUM_THREADS=2' in open('/proc/self/environ', 'rb').read().split(b'\\0')"
+
+
+def test_a_clusters_workers_get_their_blas_pools_at_one_thread(scheduler):
+    with batch_cluster.dask_client(scheduler) as client:
+        asked = list(client.run(eval, STARTED_WITH).values())
+        pinned = list(client.run(eval, POOLS).values())
+        profiler = list(client.run(eval, PROFILER).values())
+    assert asked == [True, True]  # the workers started asking for two threads
+    assert len(pinned) == 2 and all(counts and set(counts) == {1} for counts in pinned), pinned
+    assert profiler == [False, False]
 
 
 def test_blind_cases_through_a_manifest_score_as_they_do_in_process(tmp_path, scheduler):
