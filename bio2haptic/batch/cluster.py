@@ -17,8 +17,6 @@ from contextlib import contextmanager
 
 from kernel.validation import ParameterError
 
-from .threads import LOCAL_WORKER_CONFIG, PinThreads
-
 CONNECT_TIMEOUT_S = 10.0
 # Memory of each local worker: Dask pauses a worker at 80 % of it and restarts one that passes 95 %
 # (its task then fails and is reported in the table). One diagnosis of a 10-minute infusion recording
@@ -71,6 +69,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *, pro
     """
     import dask
     from dask.distributed import Client, LocalCluster
+
+    from .threads import LOCAL_WORKER_CONFIG, PinThreads  # here: this module loads without Dask (require_dask)
 
     check_workers(workers)
     if scheduler is not None:

@@ -31,9 +31,11 @@ LOCAL_WORKER_CONFIG = {**{f"distributed.nanny.pre-spawn-environ.{name}": 1 for n
 
 def pin_thread_pools() -> list[dict]:
     """Set this process's BLAS and OpenMP pools to one thread; the pools found (threadpoolctl's info)."""
-    from threadpoolctl import threadpool_info, threadpool_limits
-
     os.environ.update(dict.fromkeys(THREAD_VARIABLES, "1"))  # libraries loaded from now on start with one thread
+    try:
+        from threadpoolctl import threadpool_info, threadpool_limits
+    except ModuleNotFoundError:  # a cluster worker installed without the batch extra: the environment only
+        return []
     threadpool_limits(limits=1)  # those loaded already: the limit stays set (no context manager)
     return threadpool_info()
 
