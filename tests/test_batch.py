@@ -9,6 +9,7 @@ sweep starts (and closes) its own local cluster, as the commands do by default.
 import hashlib
 import io
 import json
+import os
 import subprocess
 import sys
 import time
@@ -31,6 +32,12 @@ DURATION_S = 3.0  # a damper recording this long is diagnosed in about a second
 TRUTHS = {"plain.csv": (), "lagging.csv": ("field_lag",), "hysteretic.csv": ("hysteresis",)}
 
 
+# The cluster workers' environment: the profiler off as docs/batch.md says, and BLAS pools of two threads
+# asked for, as a lab's environment may, which the commands set back to one.
+WORKER_ENVIRON = {"DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False", "OPENBLAS_NUM_THREADS": "2",
+                  "OMP_NUM_THREADS": "2"}
+
+
 @pytest.fixture(scope="module")
 def scheduler(tmp_path_factory):
     """A scheduler and two workers as separate processes, started as docs/batch.md starts them on a cluster."""
@@ -43,7 +50,8 @@ def scheduler(tmp_path_factory):
         address = _scheduler_address(log)
         workers = subprocess.Popen([sys.executable, "-m", "dask", "worker", address, "--nworkers", "2", "--nthreads",
                                     "1", "--memory-limit", batch_cluster.WORKER_MEMORY, "--dashboard-address", ":0"],
-                                   stderr=subprocess.DEVNULL)
+                                   stderr=subprocess.DEVNULL,
+                                   env={**os.environ, **WORKER_ENVIRON})
         from dask.distributed import Client
 
         with Client(address, timeout="30s") as client:
@@ -119,6 +127,7 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
         assert report["provenance"]["inputs"] == {"recording": {"path": str(recordings / name),
                                                                 "sha256": row["sha256"]}}
         assert report["batch"]["kind"] == "damper"
+        assert 0.0 < row["cpu_seconds"] == report["batch"]["cpu_seconds"]  # the worker's CPU time, measured
         assert row["rmse_nominal_holdout"] == pytest.approx(report["baseline"]["rmse_holdout"], rel=1e-12)
         assert row["rmse_unit"] == "N"
     lagging = table.loc["lagging.csv"]
@@ -137,6 +146,7 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
     table = _table(out)
     assert (table.drop(index="broken.csv")["status"] == "reused").all()
     assert table.loc["lagging.csv", "verdict"] == "field_lag"  # the table is rebuilt from the reports
+    assert table.loc["lagging.csv", "cpu_seconds"] == json.loads(before["lagging.json"])["batch"]["cpu_seconds"]
 
     # a recording whose file changed is diagnosed again; a fixed file now gets its report
     _write_recording(recordings / "plain.csv", ("field_lag",), seed=7)
@@ -392,6 +402,42 @@ def test_workers_are_warmed_up_also_those_that_join_later():
         assert list(client.run(eval, DIAGNOSIS_LOADED).values()) == [True, True]  # the joiner was warmed up too
         warm_up(client, "sweep", actuator="mrf_knob")  # replaces the diagnosis warm-up; builds the knob on both
         assert list(client.run(eval, KNOBS).values()) == [1, 1]
+
+
+POOLS = "[pool['num_threads'] for pool in __import__('threadpoolctl').threadpool_info()]"
+PROFILER = "__import__('dask').config.get('distributed.worker.profile.enabled')"
+
+
+def test_the_commands_local_workers_run_one_thread_and_blas_pools_at_one(monkeypatch):
+    """Also when the command's environment asks for two: a value there wins over Dask's own default of one."""
+    from bio2haptic.batch.threads import THREAD_VARIABLES
+
+    for name in THREAD_VARIABLES:
+        monkeypatch.setenv(name, "2")
+    with batch_cluster.dask_client(workers=2) as client:  # the cluster the commands build
+        client.wait_for_workers(2, timeout=120)
+        deadline = time.monotonic() + 60.0  # a worker that registered late runs the plugin as it registers
+        while any(set(counts) != {1} for counts in client.run(eval, POOLS).values()) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        pools = client.run(eval, POOLS)
+        assert len(pools) == 2 and all(counts and set(counts) == {1} for counts in pools.values()), pools
+        workers = client.scheduler_info(n_workers=-1)["workers"].values()
+        assert [worker["nthreads"] for worker in workers] == [1, 1]
+        assert list(client.run(eval, PROFILER).values()) == [False, False]
+
+
+# the environment a worker process started with (later changes to os.environ do not show here)
+STARTED_WITH = "b'OPENBLAS_NUM_THREADS=2' in open('/proc/self/environ', 'rb').read().split(b'\\0')"
+
+
+def test_a_clusters_workers_get_their_blas_pools_at_one_thread(scheduler):
+    with batch_cluster.dask_client(scheduler) as client:
+        asked = list(client.run(eval, STARTED_WITH).values())
+        pinned = list(client.run(eval, POOLS).values())
+        profiler = list(client.run(eval, PROFILER).values())
+    assert asked == [True, True]  # the workers started asking for two threads
+    assert len(pinned) == 2 and all(counts and set(counts) == {1} for counts in pinned), pinned
+    assert profiler == [False, False]
 
 
 def test_blind_cases_through_a_manifest_score_as_they_do_in_process(tmp_path, scheduler):
