@@ -57,6 +57,8 @@ class ActuatorParameters:
     drive_speed_ripple_share: float = bounded("drive speed ripple share", "-", 0.0, 0.5, low_inclusive=True)
     driver_dead_time_s: float = bounded("driver dead time", "s", 0.0, 1e-3, low_inclusive=True)
     duty_resolution: float = bounded("duty resolution", "-", 0.0, 0.1)
+    driveline_mode_Hz: float = bounded("driveline torsional mode", "Hz", 1.0, 1000.0, low_inclusive=True)
+    driveline_damping_ratio: float = bounded("driveline damping ratio", "-", 0.0, 1.0)
 
     def __post_init__(self) -> None:
         check_bounds(self)

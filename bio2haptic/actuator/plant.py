@@ -87,12 +87,20 @@ CATALOGUE = Catalogue("actuator", [
               "L(i) = L_0 + N²·A·(B_s/Θ_s)·sech²(N·i/Θ_s): slow at low current, fast in saturation",
               diagnosable=False,
               source="Faraday's law on the model's own gap field B_s·tanh(N·i/Θ_s), area π(r_o² − r_i²)"),
+    Mechanism("driveline_mode", "the torque sensor reads the twist of a compliant driveline: a lightly damped "
+              "torsional mode between the brake's rotor and the sensor, which only a loop with high gain near its "
+              "frequency excites", (MechanismParameter("driveline_mode_Hz", "Hz", 5.0, 200.0),
+                                    MechanismParameter("driveline_damping_ratio", "-", 0.01, 0.7)),
+              diagnosable=False,
+              source="two-inertia force-control model (Eppinger & Seering 1987); frequency and damping identified"),
 ])
 MECHANISMS = CATALOGUE.names
 DEFAULT_MECHANISMS = CATALOGUE.nominal
 PLAYS = 8  # play operators of the Prandtl–Ishlinskii model, thresholds r_max·k/8
 SWITCHING_BELOW_HZ = 5000.0  # carriers below this are simulated switch by switch
 SUBSTEPS_PER_CARRIER_PERIOD = 32
+MODE_SUBSTEPS = 4  # semi-implicit Euler steps of the driveline mode per sub-step (stable for ω_n·h < 2)
+MODE_STATE = ("driveline_twist_Nmm", "driveline_rate_Nmm_s")  # after STATE, with driveline_mode
 MIN_PWM_HZ, MAX_PWM_HZ = 1.0, 100e3
 
 STATE = ("current_A", "magnetizing_A", *[f"play{k}_A" for k in range(1, PLAYS + 1)], "fluid_torque_Nmm",
@@ -193,6 +201,7 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
     current, magnetizing = state[0], state[1]
     plays = list(state[2: 2 + PLAYS])
     fluid, coil_C, housing_C, sensor, phase, angle = state[2 + PLAYS: len(STATE)]
+    mode = list(state[len(STATE): len(STATE) + mode_size(mechanisms)])  # driveline_mode: twist torque, its rate
     thermal = "thermal_drift" in mechanisms
     hysteretic = bool({"hysteresis", "rate_dependent_hysteresis"} & mechanisms)  # the rate form implies the plays
     h = drive.dt_s / drive.substeps
@@ -264,15 +273,40 @@ def plant_step(state, inputs, p: ActuatorParameters, drive: DriveConfig, mechani
             to_ambient = (housing_C - p.ambient_temperature_C) / p.housing_to_ambient_K_W
             coil_C = coil_C + h * (joule - to_housing) / p.coil_heat_capacity_J_K
             housing_C = housing_C + h * (to_housing - to_ambient) / p.housing_heat_capacity_J_K
-        sensor = sensor * sensor_decay + (torque + bridge_noise) * (1.0 - sensor_decay) \
-            if "sensor_dynamics" in mechanisms else torque + bridge_noise
+        sensed = torque
+        if mode:  # the sensor's torsion shaft carries the brake torque through the driveline's mode
+            mode = driveline_step(mode, torque, h, p, ops)
+            sensed = mode[0]
+        sensor = sensor * sensor_decay + (sensed + bridge_noise) * (1.0 - sensor_decay) \
+            if "sensor_dynamics" in mechanisms else sensed + bridge_noise
     measured = sensor + p.sensor_noise_Nmm * noise
     measured = p.sensor_resolution_Nmm * ops.floor(measured / p.sensor_resolution_Nmm + 0.5)
     new_state = [current, magnetizing, *plays, fluid, coil_C, housing_C, sensor, phase, angle]
-    delay_line = list(state[len(STATE):])  # sensor_delay: the readings still in transit, newest first
+    delay_line = list(state[len(STATE) + len(mode):])  # sensor_delay: the readings in transit, newest first
     if delay_line:
         measured, delay_line = delay_line[-1], [measured, *delay_line[:-1]]
-    return [*new_state, *delay_line], [measured, torque, current, field, coil_C, housing_C]
+    return [*new_state, *mode, *delay_line], [measured, torque, current, field, coil_C, housing_C]
+
+
+def mode_size(mechanisms: frozenset) -> int:
+    """States of the driveline mode after :data:`STATE` (0 without ``driveline_mode``)."""
+    return len(MODE_STATE) if "driveline_mode" in mechanisms else 0
+
+
+def driveline_step(mode, torque, h: float, p: ActuatorParameters, ops):
+    """The twist torque x of the sensor shaft over h: x'' = ω_n²(T − x) − 2ζω_n·x' (unit static gain).
+
+    The brake's rotor (inertia J) hangs on the torsion shaft and couplings (stiffness k) between
+    it and the speed-controlled drive: ω_n = √(k/J), ζ from the couplings' and fluid's damping
+    (two-inertia model of force control, Eppinger & Seering 1987). Semi-implicit Euler.
+    """
+    twist, rate = mode
+    omega_n = 2.0 * math.pi * p.driveline_mode_Hz
+    step = h / MODE_SUBSTEPS
+    for _ in range(MODE_SUBSTEPS):
+        rate = rate + step * (omega_n * omega_n * (torque - twist) - 2.0 * p.driveline_damping_ratio * omega_n * rate)
+        twist = twist + step * rate
+    return [twist, rate]
 
 
 def check_duty(alpha) -> np.ndarray:
@@ -334,7 +368,7 @@ class ActuatorModel:
     def initial_state(self) -> list[float]:
         """Coil off, fluid relaxed, everything at ambient temperature, no reading in transit."""
         p = self.parameters
-        state = [0.0] * (len(STATE) + self.delay_samples)
+        state = [0.0] * (len(STATE) + mode_size(self.mechanisms) + self.delay_samples)
         state[STATE.index("coil_C")] = p.ambient_temperature_C
         state[STATE.index("housing_C")] = p.ambient_temperature_C
         return state
