@@ -47,14 +47,18 @@ from bio2haptic.actuator.plant import load_actuator_model
 from bio2haptic.control.hhc import load_hhc_parameters
 
 FITTED = ("eddy_time_s", "sensor_delay_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm", "runout_torque_share",
-          "seal_ripple_Nmm", "transducer_noise_Nmm")
+          "seal_ripple_Nmm", "transducer_noise_Nmm", "driveline_mode_Hz", "driveline_damping_ratio")
+# fitted only where the set (or --mechanism) switches their mechanism on
+NEEDS = {"transducer_noise_Nmm": "transducer_noise", "driveline_mode_Hz": "driveline_mode",
+         "driveline_damping_ratio": "driveline_mode"}
 # eddy_time_s is held to the 3-20 ms derived for 3-5 mm steel sections (mu0*mur*sigma*l^2/pi^2): the
 # slow part of the response is the coil's own flux linkage (flux_inductance), not a fitted lag.
 # --runout-max bounds the run-out share (yield torque ~ B^2: a share s is some s/2 of gap reluctance,
 # 0.05 is 5 um of axial run-out on the 0.2 mm gap)
-START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0, 1.0)
-LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0, 0.05)
-HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0, 20.0)
+# the driveline mode: 5-200 Hz and damping 0.01-0.7, the catalogue's fit ranges
+START = (0.005, 0.004, 100.0, 1.0, 0.02, 2.0, 1.0, 20.0, 0.1)
+LOW = (3e-3, 0.0, 5.0, 0.05, 0.0, 0.0, 0.05, 5.0, 0.01)
+HIGH = (0.02, 0.03, 1000.0, 10.0, 0.2, 20.0, 20.0, 200.0, 0.7)
 # with --fit-tuning: the baselines' SIMC closed-loop time tau_c as a multiple of the step test's theta
 TUNING = ("pid_tau_c_over_theta", "ffpi_tau_c_over_theta")
 TUNING_START, TUNING_LOW, TUNING_HIGH = (1.0, 1.0), (0.1, 0.1), (10.0, 10.0)
@@ -74,13 +78,18 @@ def main() -> None:
                         help="upper bound of both fitted noise RMS values [N mm] (e.g. a sensor's class accuracy)")
     parser.add_argument("--max", action="append", default=[], metavar="NAME=VALUE",
                         help="upper bound of one fitted value (repeatable), e.g. seal_ripple_Nmm=4")
+    parser.add_argument("--mechanism", action="append", default=[], metavar="NAME",
+                        help="switch a plant mechanism on for the fit (repeatable), e.g. driveline_mode")
     parser.add_argument("--slew-anti-windup", action="store_true",
                         help="the baselines hold their integral while the slew limit holds the command")
     args = parser.parse_args()
     started = time.perf_counter()
     model = load_actuator_model(args.actuator)
-    # transducer_noise_Nmm is fitted only where the set switches transducer_noise on
-    names = [name for name in FITTED if name != "transducer_noise_Nmm" or "transducer_noise" in model.mechanisms]
+    try:
+        model = dataclasses.replace(model, mechanisms=model.mechanisms | set(args.mechanism))
+    except ValueError as error:
+        parser.error(f"--mechanism: {error}")
+    names = [name for name in FITTED if name not in NEEDS or NEEDS[name] in model.mechanisms]
     hhc = load_hhc_parameters().values
     history = []
 
