@@ -50,6 +50,7 @@ FITTED = ("eddy_time_s", "sensor_delay_s", "sensor_bandwidth_Hz", "sensor_noise_
           "seal_ripple_Nmm", "transducer_noise_Nmm", "driveline_mode_Hz", "driveline_damping_ratio")
 # fitted only where the set (or --mechanism) switches their mechanism on
 NEEDS = {"transducer_noise_Nmm": "transducer_noise", "driveline_mode_Hz": "driveline_mode",
+         "runout_torque_share": "shaft_ripple", "seal_ripple_Nmm": "shaft_ripple",
          "driveline_damping_ratio": "driveline_mode"}
 # eddy_time_s is held to the 3-20 ms derived for 3-5 mm steel sections (mu0*mur*sigma*l^2/pi^2): the
 # slow part of the response is the coil's own flux linkage (flux_inductance), not a fitted lag.
@@ -80,13 +81,15 @@ def main() -> None:
                         help="upper bound of one fitted value (repeatable), e.g. seal_ripple_Nmm=4")
     parser.add_argument("--mechanism", action="append", default=[], metavar="NAME",
                         help="switch a plant mechanism on for the fit (repeatable), e.g. driveline_mode")
+    parser.add_argument("--without", action="append", default=[], metavar="NAME",
+                        help="switch a plant mechanism of the set off for the fit (repeatable), e.g. shaft_ripple")
     parser.add_argument("--slew-anti-windup", action="store_true",
                         help="the baselines hold their integral while the slew limit holds the command")
     args = parser.parse_args()
     started = time.perf_counter()
     model = load_actuator_model(args.actuator)
     try:
-        model = dataclasses.replace(model, mechanisms=model.mechanisms | set(args.mechanism))
+        model = dataclasses.replace(model, mechanisms=(model.mechanisms | set(args.mechanism)) - set(args.without))
     except ValueError as error:
         parser.error(f"--mechanism: {error}")
     names = [name for name in FITTED if name not in NEEDS or NEEDS[name] in model.mechanisms]

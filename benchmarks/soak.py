@@ -25,7 +25,7 @@ from bio2haptic.loop import ClosedLoop, make_controller
 DT = 1e-3
 BLOCK_S = 60.0
 RIG_MECHANISMS = ("shaft_ripple", "drive_speed_ripple", "sensor_delay", "driver_dead_time", "duty_quantisation",
-                  "flux_inductance", "transducer_noise")
+                  "flux_inductance", "transducer_noise", "driveline_mode")
 
 
 def reference(t_s: np.ndarray) -> np.ndarray:
