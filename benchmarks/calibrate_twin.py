@@ -4,7 +4,8 @@
                                         [--slew-anti-windup] [--runout-max 0.05] [--noise-max 1.0]
 
 The committed ``mrf_knob_calibrated`` was fitted with ``--fit-tuning --slew-anti-windup
---runout-max 0.05 --evaluations 200`` (loss 0.364 -> 0.0182; docs/actuator-model.md).
+--runout-max 0.05 --noise-max 1.0 --mechanism driveline_mode --evaluations 300`` (loss
+0.2137 -> 0.0112; the previous set, without the driveline mode, 0.0182; docs/actuator-model.md).
 
 Calibration cells: the square-wave rows (RMSE, response time, overshoot, undershoot,
 steady-state RMSE) of PID and FF-PI, 10 of the 27 (``bio2haptic.table3.CALIBRATION``). Every
@@ -14,7 +15,11 @@ other cell is held out. The fitted values are the rig's unknowns:
 - ``sensor_delay_s`` (the NI 9239's delta-sigma filter delay at its data rate, sensor_delay),
 - ``sensor_bandwidth_Hz`` (the DYN-200's settable digital output filter, sensor_dynamics),
 - ``sensor_noise_Nmm``, ``runout_torque_share``, ``seal_ripple_Nmm`` (shaft_ripple),
-- ``transducer_noise_Nmm`` where the set switches ``transducer_noise`` on.
+- ``transducer_noise_Nmm`` where the set switches ``transducer_noise`` on,
+- ``driveline_mode_Hz``, ``driveline_damping_ratio`` where ``driveline_mode`` is on (the
+  driveline's torsional mode between the brake and the torque sensor).
+
+``--mechanism NAME`` / ``--without NAME`` switch a plant mechanism on or off for the fit.
 
 ``--runout-max`` and ``--noise-max`` narrow the run-out share and both noise levels to bounds
 known before the fit (a machining tolerance, a sensor's class accuracy); ``--slew-anti-windup``

@@ -36,6 +36,7 @@ HYPOTHESES = {
     "baselines: SIMC tau_c = 0.2 theta": ((), {}, {"closed_loop_factors": {"pid": 0.2, "ffpi": 0.2}}),
     "baselines: Ziegler-Nichols": ((), {}, {"tuning": "ziegler-nichols", "closed_loop_factors": None}),
     "baselines: no slew anti-windup": ((), {}, {"slew_anti_windup": False}),
+    "driveline mode (the set's values)": (("driveline_mode",), {}, {}),
     "driveline mode 30 Hz, zeta 0.05": (("driveline_mode",), {"driveline_mode_Hz": 30.0,
                                                                 "driveline_damping_ratio": 0.05}, {}),
     "driveline mode 20 Hz, zeta 0.1": (("driveline_mode",), {"driveline_mode_Hz": 20.0,

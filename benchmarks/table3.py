@@ -117,7 +117,8 @@ def ablation(actuator: str, hhc, seed: int, tuning: str, slew_anti_windup: bool,
     nominal = load_actuator_parameters("mrf_knob").values
     fitted = ("eddy_time_s", "sensor_bandwidth_Hz", "sensor_noise_Nmm")
     variants = {"calibrated": base}
-    for mechanism in ("flux_inductance", "shaft_ripple", "drive_speed_ripple", "sensor_delay", "transducer_noise"):
+    for mechanism in ("flux_inductance", "shaft_ripple", "drive_speed_ripple", "sensor_delay", "transducer_noise",
+                      "driveline_mode"):
         if mechanism in base.mechanisms:
             variants[f"-{mechanism}"] = dataclasses.replace(base, mechanisms=base.mechanisms - {mechanism})
     if "transducer_noise" not in base.mechanisms:  # the bridge's noise ahead of the filter, 1.5 N mm, on top
