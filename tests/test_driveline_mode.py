@@ -69,17 +69,19 @@ def test_the_mode_costs_the_high_gain_pid_its_plateau_and_leaves_the_hhc_alone()
     # the finding of benchmarks/plateau_hypotheses.py: on a quiet twin, a lightly damped driveline mode
     # raises the PID's plateau error (its loop gain at the mode is the highest) and hardly the HHC's
     from bio2haptic import table3
+    from bio2haptic.actuator.parameters import load_baseline_setup
     from bio2haptic.actuator.plant import load_actuator_model
     from bio2haptic.control.hhc import load_hhc_parameters
 
-    twin = load_actuator_model("mrf_knob_calibrated")
+    twin = load_actuator_model("mrf_knob_calibrated")  # its identified mode and baseline setup
     quiet = dataclasses.replace(twin, mechanisms=twin.mechanisms - {"driveline_mode"}, parameters=dataclasses.replace(
         twin.parameters, sensor_noise_Nmm=0.8, transducer_noise_Nmm=0.5, seal_ripple_Nmm=1.0,
-        runout_torque_share=0.005, driveline_mode_Hz=20.0, driveline_damping_ratio=0.1))
+        runout_torque_share=0.005))
     moded = dataclasses.replace(quiet, mechanisms=quiet.mechanisms | {"driveline_mode"})
     hhc = load_hhc_parameters().values
-    options = dict(seed=7, controllers=("pid", "hhc"), only_squares=True, slew_anti_windup=True,
-                   closed_loop_factors={"pid": 0.7, "ffpi": 0.7})
+    setup = load_baseline_setup("mrf_knob_calibrated")
+    options = dict(seed=7, controllers=("pid", "hhc"), only_squares=True, slew_anti_windup=setup["slew_anti_windup"],
+                   closed_loop_factors=setup["closed_loop_factors"])
     steady = "square steady-state RMSE [N mm]"
     before = table3.evaluate(quiet, hhc, **options).cells
     after = table3.evaluate(moded, hhc, **options).cells
