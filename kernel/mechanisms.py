@@ -45,7 +45,9 @@ class Mechanism:
 
     ``nominal``: on in the model's nominal (default) formulation. ``diagnosable``: a diagnosis
     may switch it on or off to explain a recording (False for parts of the base
-    formulation that every recording of the kind shows).
+    formulation that every recording of the kind shows). ``family``: the physics this
+    mechanism is one form of (another mechanism's name); a diagnosis names the family and
+    reports the form, and never pairs two forms of one family.
     """
 
     name: str
@@ -54,6 +56,7 @@ class Mechanism:
     nominal: bool = False
     diagnosable: bool = True
     source: str = ""
+    family: str = ""
 
 
 class Catalogue:
@@ -98,6 +101,10 @@ class Catalogue:
         """The formulation a diagnosis starts from: the nominal model with every library mechanism off."""
         return self.nominal - set(self.library)
 
+    def family(self, name: str) -> str:
+        """The physics ``name`` is a form of: its declared family, else itself."""
+        return self._mechanisms[name].family or name if name in self._mechanisms else name
+
     def check(self, given) -> frozenset:
         """``given`` as a frozenset of known mechanism names, else a ParameterError naming the unknown ones."""
         return check_mechanisms(given, self.names, self.model)
@@ -113,7 +120,8 @@ class Catalogue:
         for m in self:
             parameters = "; ".join(f"`{p.name}` [{p.unit}] ({p.low:g} – {p.high:g}{', log' if p.log else ''})"
                                    for p in m.parameters) or "–"
-            cells = [f"`{m.name}`", "on" if m.nominal else "off", "yes" if m.diagnosable else "no", m.doc, parameters,
+            doc = m.doc + (f" (a form of `{m.family}`)" if m.family else "")
+            cells = [f"`{m.name}`", "on" if m.nominal else "off", "yes" if m.diagnosable else "no", doc, parameters,
                      m.source or "–"]
             rows.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
         return "\n".join(rows)

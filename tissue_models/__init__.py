@@ -9,7 +9,7 @@ Public names (imported on first use)::
 from kernel.exports import lazy_exports
 
 _WHERE = {
-    "InfusionModel": ".infusion", "InfusionParameters": ".infusion", "InfusionResult": ".infusion",
+    "InfusionModel": ".infusion", "InfusionParameters": ".infusion_parameters", "InfusionResult": ".infusion",
     "FlowSchedule": ".schedules",
     "NeedleModel": ".needle", "NeedleMotion": ".needle", "NeedleParameters": ".needle",
     "NeedleResult": ".needle", "load_needle_parameters": ".needle",

@@ -26,13 +26,12 @@ sparse Jacobian, through CasADi), one call per stretch of the pump program where
 is continuous. :meth:`InfusionModel.step`
 advances one implicit-Euler step for online (1 kHz) use.
 
-The module is longer than most (about 530 lines) because the parameters, the mechanisms and
-the one right-hand side shared by the batch solver and the online step are one model.
+The mechanisms and the one right-hand side shared by the batch solver and the online step
+are one model; the parameters are in :mod:`tissue_models.infusion_parameters`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -42,8 +41,9 @@ import numpy as np
 
 from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.simulation import SeriesResult
-from kernel.validation import Bounds, ParameterError, bounded, check_bounds, check_positive, check_range, store_floats
+from kernel.validation import ParameterError, check_positive, check_range
 
+from .infusion_parameters import InfusionParameters
 from .permeability import LAWS, PermeabilityLaw
 from .schedules import FlowSchedule, check_flow
 
@@ -66,102 +66,22 @@ CATALOGUE = Catalogue("infusion", [
               (MechanismParameter("viscoelastic_fraction", "-", 0.05, 20.0),
                MechanismParameter("viscoelastic_time_s", "s", 2.0, 3000.0)),
               source="Cheng & Bilston 2007; Budday et al. 2017"),
-    Mechanism("sensor_drift", "the pressure sensor reads p + offset + drift·t",
-              (MechanismParameter("sensor_drift_Pa_s", "Pa/s", -5.0, 5.0, log=False),)),
+    Mechanism("bulk_viscoelasticity", "the whole solid creeps, bulk and cavity wall (a standard linear solid at "
+              "every node); the permeability follows the total strain",
+              (MechanismParameter("viscoelastic_fraction", "-", 0.05, 20.0),
+               MechanismParameter("viscoelastic_time_s", "s", 2.0, 3000.0)),
+              family="tissue_viscoelasticity", source="Zener 1948; Cheng & Bilston 2007; Budday et al. 2017"),
+    Mechanism("sensor_drift", "the pressure sensor reads p + offset + s·τ_d·(1 − exp(−t/τ_d)): a warm-up that "
+              "settles after τ_d, a linear drift s·t when τ_d is long",
+              (MechanismParameter("sensor_drift_Pa_s", "Pa/s", -5.0, 5.0, log=False),
+               MechanismParameter("sensor_drift_time_s", "s", 20.0, 1e5)),
+              source="first-order settling of a transducer after power-on (a form, not a measured value)"),
 ])
 MECHANISMS = CATALOGUE.names
 MAX_DEFAULT_SAMPLES = 100_001
 # The nominal model; the others are options a case or a diagnosis switches on.
 DEFAULT_MECHANISMS = CATALOGUE.nominal
 BACKFLOW_SMOOTHING_PA = 50.0  # width of the softplus that opens the cannula track
-
-_PERMEABILITY_HINT = (
-    "brain tissue is 1e-18 to 1e-16 m^2 and brain phantom gels up to about 1e-15 m^2; a value in mm^2 "
-    "must be multiplied by 1e-6, and a hydraulic conductivity kappa/mu [m^4/(N s)] (FEBio's 'perm') "
-    "by the viscosity"
-)
-
-
-@dataclass(frozen=True, kw_only=True)
-class InfusionParameters:
-    """Material and geometry of the infusion model (SI units, names carry the unit).
-
-    Parameters
-    ----------
-    permeability_m2 : float
-        Intrinsic permeability at zero strain, κ0 [m²].
-    fluid_viscosity_Pa_s : float
-        Viscosity of the infusate, μ [Pa·s].
-    youngs_modulus_Pa : float
-        Drained Young's modulus of the solid matrix, E [Pa].
-    poisson_ratio : float
-        Drained Poisson ratio, ν [-], in (0, 0.5).
-    cavity_radius_m : float
-        Radius of the spherical cavity at the cannula tip, a [m].
-    outer_radius_m : float
-        Drained outer boundary, b [m] (p = 0 there), b > 2a.
-    strain_coefficient_M : float
-        Exponent M [-] of the strain-dependent permeability.
-    line_compliance_m3_Pa, line_resistance_Pa_s_m3 : float
-        Syringe and tubing between pump and tip (mechanism ``line_compliance``).
-    backflow_opening_Pa, backflow_conductance_m3_Pa_s : float
-        Reflux along the cannula track above an opening pressure (mechanism ``backflow``).
-    viscoelastic_fraction, viscoelastic_time_s : float
-        Delayed (creep) compliance of the tissue around the cavity as a fraction of the
-        elastic cavity compliance πa³/G, and its retardation time (mechanism
-        ``tissue_viscoelasticity``).
-    sensor_offset_Pa, sensor_drift_Pa_s : float
-        Offset and linear drift of the pressure sensor (mechanism ``sensor_drift``).
-    holmes_mow_alpha : float
-        Exponent α [-] of the Holmes–Mow law.
-    solid_fraction_0 : float
-        Referential solid volume fraction φ0 [-] of the Holmes–Mow law.
-    """
-
-    permeability_m2: float = bounded("permeability kappa", "m^2", 1e-21, 1e-15, low_inclusive=True,
-                                     hint=_PERMEABILITY_HINT)
-    fluid_viscosity_Pa_s: float = bounded("fluid viscosity mu", "Pa s", 1e-4, 0.1,
-                                          hint="water at 37 C is 6.9e-4 Pa s; 1 mPa s = 1e-3 Pa s")
-    youngs_modulus_Pa: float = bounded("Young's modulus E", "Pa", 10.0, 1e6,
-                                       hint="brain tissue is 0.5-20 kPa; 1 kPa = 1000 Pa")
-    poisson_ratio: float = bounded("Poisson ratio nu", "-", 0.0, 0.5, high_inclusive=False)
-    cavity_radius_m: float = bounded("cavity radius a", "m", 1e-5, 5e-3, low_inclusive=True,
-                                     hint="cannula tips are 0.05-1 mm; 1 mm = 1e-3 m")
-    outer_radius_m: float
-    strain_coefficient_M: float = bounded("strain coefficient M", "-", 0.0, 50.0, low_inclusive=True)
-    holmes_mow_alpha: float = bounded("Holmes-Mow exponent alpha", "-", 0.0, 10.0, low_inclusive=True)
-    solid_fraction_0: float = bounded("solid volume fraction phi0", "-", 0.0, 1.0, low_inclusive=True,
-                                      high_inclusive=False)
-    line_compliance_m3_Pa: float = bounded("line compliance", "m^3/Pa", 0.0, 1e-9, low_inclusive=True,
-                                           hint="1 uL/kPa = 1e-12 m^3/Pa")
-    line_resistance_Pa_s_m3: float = bounded("line resistance", "Pa s/m^3", 0.0, 1e16)
-    backflow_opening_Pa: float = bounded("backflow opening pressure", "Pa", 0.0, 1e5, low_inclusive=True)
-    backflow_conductance_m3_Pa_s: float = bounded("backflow conductance", "m^3/(Pa s)", 0.0, 1e-9, low_inclusive=True)
-    viscoelastic_fraction: float = bounded("viscoelastic creep fraction", "-", 0.0, 20.0, low_inclusive=True)
-    viscoelastic_time_s: float = bounded("viscoelastic retardation time", "s", 0.0, 1e5)
-    sensor_offset_Pa: float = bounded("pressure sensor offset", "Pa", -1e5, 1e5, low_inclusive=True)
-    sensor_drift_Pa_s: float = bounded("pressure sensor drift", "Pa/s", -100.0, 100.0, low_inclusive=True)
-
-    def __post_init__(self) -> None:
-        store_floats(self, [f.name for f in dataclasses.fields(self)])
-        check_bounds(self)
-        Bounds("outer radius b", "m", 2.0 * self.cavity_radius_m, 0.2, hint="b > 2a").check(self.outer_radius_m)
-
-    @property
-    def aggregate_modulus_Pa(self) -> float:
-        """H = E(1−ν)/((1+ν)(1−2ν)) [Pa], the drained confined (P-wave) modulus."""
-        E, nu = self.youngs_modulus_Pa, self.poisson_ratio
-        return E * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
-
-    @property
-    def shear_modulus_Pa(self) -> float:
-        """G = E/(2(1+ν)) [Pa]."""
-        return self.youngs_modulus_Pa / (2.0 * (1.0 + self.poisson_ratio))
-
-    @property
-    def consolidation_coefficient_m2_s(self) -> float:
-        """c = κ0·H/μ [m²/s], the linear pressure diffusivity."""
-        return self.permeability_m2 * self.aggregate_modulus_Pa / self.fluid_viscosity_Pa_s
 
 
 @dataclass(frozen=True, eq=False)
@@ -271,8 +191,18 @@ class InfusionModel:
             if p.line_compliance_m3_Pa <= 0.0:
                 raise ParameterError("the line_compliance mechanism needs line compliance [m^3/Pa] > 0")
             capacitance = np.append(capacitance, p.line_compliance_m3_Pa)  # the line follows the tissue nodes
-        if "tissue_viscoelasticity" in mechanisms:
-            capacitance = np.append(capacitance, self.creep_compliance_m3_Pa)  # then the creep element
+        creeping = {"tissue_viscoelasticity", "bulk_viscoelasticity"} & mechanisms
+        if len(creeping) > 1:
+            raise ParameterError("tissue_viscoelasticity and bulk_viscoelasticity are two forms of one creep; "
+                                 "switch on one of them")
+        if creeping and not (p.viscoelastic_fraction > 0.0 and p.viscoelastic_time_s > 0.0):
+            raise ParameterError(f"{min(creeping)} needs viscoelastic creep fraction [-] > 0 and retardation time "
+                                 f"[s] > 0, got {p.viscoelastic_fraction:g} and {p.viscoelastic_time_s:g}")
+        if creeping:  # then the wall's creep element (and with bulk creep, one per tissue node)
+            wall = p.viscoelastic_fraction * math.pi * p.cavity_radius_m**3 / p.shear_modulus_Pa
+            capacitance = np.append(capacitance, wall)
+        if "bulk_viscoelasticity" in mechanisms:
+            capacitance = np.append(capacitance, p.viscoelastic_fraction * grid.volumes_m3 / p.aggregate_modulus_Pa)
         object.__setattr__(self, "law", law)
         object.__setattr__(self, "grid", grid)
         object.__setattr__(self, "_capacitance_m3_Pa", capacitance)
@@ -295,7 +225,7 @@ class InfusionModel:
 
     @property
     def creep_compliance_m3_Pa(self) -> float:
-        """Delayed cavity compliance of ``tissue_viscoelasticity``: fraction × πa³/G [m³/Pa].
+        """Delayed cavity compliance of ``tissue_viscoelasticity`` (and ``bulk_viscoelasticity``): fraction × πa³/G [m³/Pa].
 
         A Kelvin–Voigt element on the cavity wall (spring of this compliance, dashpot of
         retardation time τ): at constant pressure the cavity keeps enlarging as
@@ -307,8 +237,18 @@ class InfusionModel:
     # -- discrete balance (one symbolic definition for every solver) --------------------
     @property
     def unknowns(self) -> int:
-        """Pressures solved for: the tissue nodes, the line (``line_compliance``), the creep element."""
+        """Pressures solved for: the tissue nodes, the line (``line_compliance``), the wall's creep element,
+        the tissue nodes' creep elements (``bulk_viscoelasticity``)."""
         return self._capacitance_m3_Pa.size
+
+    @property
+    def _creeping(self) -> bool:
+        return bool({"tissue_viscoelasticity", "bulk_viscoelasticity"} & self.mechanisms)
+
+    @property
+    def _wall_store(self) -> int:
+        """Index of the wall's creep element among the unknowns."""
+        return self.grid.volumes_m3.size + ("line_compliance" in self.mechanisms)
 
     def net_inflow(self, pressure_Pa, flow_m3_s):
         """Net volume inflow of each unknown [m³/s], the flow drained at r = b and the backflow [m³/s].
@@ -316,34 +256,46 @@ class InfusionModel:
         Built on CasADi symbols; the batch integrator and the online step both use it.
         With ``line_compliance`` the pump fills the line, which feeds the tip through the
         line resistance; with ``backflow`` the cavity leaks along the track above the
-        opening pressure (a softplus of width 50 Pa keeps the onset smooth).
+        opening pressure (a softplus of width 50 Pa keeps the onset smooth). With
+        ``bulk_viscoelasticity`` every node i has a creep element too (compliance f·V_i/H,
+        time τ; its "pressure" w_i is H/f times the creep strain), and the face permeability
+        follows the total strain: the law's factor at the faces' mean creep strain times the
+        Kirchhoff flux of the elastic strain (exact for the exponential law, whose factors
+        multiply; the Holmes–Mow law's is a first approximation).
         """
         p = self.parameters
         n = self.grid.volumes_m3.size
         tissue = pressure_Pa[:n]
         kirchhoff = self.law.kirchhoff(tissue)
         flux = self._conductance_m3_s_Pa * (kirchhoff - ca.vertcat(kirchhoff[1:], 0.0))  # F_i, node i → i+1
+        bulk = 0.0 * tissue
+        if "bulk_viscoelasticity" in self.mechanisms:
+            stores = pressure_Pa[self._wall_store + 1:self._wall_store + 1 + n]
+            bulk = (tissue - stores) * self._capacitance_m3_Pa[self._wall_store + 1:] / p.viscoelastic_time_s
+            creep_strain_Pa = p.viscoelastic_fraction * 0.5 * (stores + ca.vertcat(stores[1:], 0.0))  # H × strain
+            flux = flux * self.law.relative(creep_strain_Pa)
         if "line_compliance" in self.mechanisms:
             line = pressure_Pa[n]
             into_tip = (line - tissue[0]) / p.line_resistance_Pa_s_m3
         else:
             into_tip = flow_m3_s
         creep = 0.0 * tissue[0]
-        if "tissue_viscoelasticity" in self.mechanisms:
-            creep_index = n + ("line_compliance" in self.mechanisms)
+        if self._creeping:
             # the dashpot carries (p_tip − p_spring)/R with R = τ/C, so the store relaxes with τ
-            creep = (tissue[0] - pressure_Pa[creep_index]) * self.creep_compliance_m3_Pa / p.viscoelastic_time_s
+            creep = (tissue[0] - pressure_Pa[self._wall_store]) * self.creep_compliance_m3_Pa / p.viscoelastic_time_s
         backflow = 0.0 * tissue[0]
         if "backflow" in self.mechanisms:
             width = BACKFLOW_SMOOTHING_PA
             excess = tissue[0] - p.backflow_opening_Pa
             backflow = p.backflow_conductance_m3_Pa_s * (ca.fmax(excess, 0.0)
                                                          + width * ca.log1p(ca.exp(-ca.fabs(excess) / width)))
-        net = ca.vertcat(into_tip - backflow - creep, flux[:-1]) - flux
+        net = ca.vertcat(into_tip - backflow - creep, flux[:-1]) - flux - bulk
         if "line_compliance" in self.mechanisms:
             net = ca.vertcat(net, flow_m3_s - into_tip)
-        if "tissue_viscoelasticity" in self.mechanisms:
+        if self._creeping:
             net = ca.vertcat(net, creep)
+        if "bulk_viscoelasticity" in self.mechanisms:
+            net = ca.vertcat(net, bulk)
         return net, flux[-1], backflow
 
     @cached_property
@@ -361,7 +313,9 @@ class InfusionModel:
         """What the pressure sensor reads: the line (or the tip), plus offset and drift."""
         reading = line_Pa if "line_compliance" in self.mechanisms else tip_Pa
         if "sensor_drift" in self.mechanisms:
-            reading = reading + self.parameters.sensor_offset_Pa + self.parameters.sensor_drift_Pa_s * np.asarray(t_s)
+            settle = self.parameters.sensor_drift_time_s  # s·τ·(1 − e^(−t/τ)) → s·t for τ ≫ t
+            drift = -self.parameters.sensor_drift_Pa_s * settle * np.expm1(-np.asarray(t_s) / settle)
+            reading = reading + self.parameters.sensor_offset_Pa + drift
         return reading
 
     # -- batch solve ----------------------------------------------------------------
@@ -411,8 +365,10 @@ class InfusionModel:
         functionals[2, unknowns] = self._volume_scale_m3_Pa  # drained volume [m³]
         functionals[3, unknowns + 1] = self._volume_scale_m3_Pa  # backflow volume [m³]
         functionals[4, n if "line_compliance" in self.mechanisms else 0] = 1.0  # line pressure (else the tip) [Pa]
-        if "tissue_viscoelasticity" in self.mechanisms:
-            functionals[5, unknowns - 1] = self.creep_compliance_m3_Pa  # delayed cavity enlargement [m³]
+        if self._creeping:
+            functionals[5, self._wall_store] = self.creep_compliance_m3_Pa  # delayed cavity enlargement [m³]
+        if "bulk_viscoelasticity" in self.mechanisms:  # the tissue's creep stores fluid too
+            functionals[1, self._wall_store + 1:unknowns] = self._capacitance_m3_Pa[self._wall_store + 1:]
         functionals = ca.DM(functionals)
         state = ca.DM.zeros(unknowns + 2)
         summary = np.zeros((t_eval.size, 6))

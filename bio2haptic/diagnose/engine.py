@@ -402,8 +402,11 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         # forward selection: every other mechanism added to the best single, even one that
         # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
+        first_family = named(subject, best_single.mechanisms - nominal)
         for other, _, _ in sorted(candidates, key=lambda c: -c.evidence_nats)[1:]:
             (extra,) = other.mechanisms - nominal
+            if named(subject, {extra}) == first_family:  # two forms of one physics are not a pair
+                continue
             say(f"trying {sorted(best_single.mechanisms - nominal)[0]} with {extra}")
             pair = problem.fit(best_single.mechanisms | {extra}, {**other.values, **best_single.values},
                                CANDIDATE_EVALUATIONS, hold=True)
@@ -423,7 +426,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     if misfit:
         verdict = "nominal_misfit"
     elif improved is not None:
-        verdict = "+".join(sorted(improved.mechanisms - nominal))
+        verdict = named(subject, improved.mechanisms - nominal)
     elif (line is not None or (significant(mismatch) and above_noise(baseline))
           or input_locked(problem, baseline, [baseline, *fitted])):
         verdict = "unexplained"
@@ -435,6 +438,16 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           quality, misfit, suggestion, recording.table,
                           None if problem.holdout is not None else problem.holdout_mask)
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
+
+
+def named(subject, mechanisms) -> str:
+    """The verdict for added ``mechanisms``: the physics each is a form of, joined by ``+``."""
+    return "+".join(sorted({subject.catalogue.family(name) for name in mechanisms}))
+
+
+def forms(subject, mechanisms) -> str:
+    """The forms behind a verdict, where they differ from the family's name (e.g. "bulk_viscoelasticity")."""
+    return ", ".join(sorted(name for name in mechanisms if subject.catalogue.family(name) != name))
 
 
 def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
@@ -457,7 +470,9 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         fitted = ", ".join(f"{name} = {value:.4g}" for name, value in d.improved.values.items()
                            if any(name in [f.name for f in subject.free_mechanism.get(m, ())] for m in added))
         ratio = d.improved.rmse_holdout / d.baseline.rmse_holdout
-        parts.append(f"The missing physics is {' and '.join(added)} ({fitted}): with it the held-out RMSE falls to "
+        form = forms(subject, added)
+        physics = " and ".join(named(subject, added).split("+")) + (f", in the form {form}" if form else "")
+        parts.append(f"The missing physics is {physics} ({fitted}): with it the held-out RMSE falls to "
                      f"{d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the nominal model's).")
         if d.remaining:
             parts.append("Some mismatch remains that the library does not remove.")
