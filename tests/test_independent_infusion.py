@@ -69,3 +69,26 @@ def test_the_case_list_is_fixed_and_measures_its_snr():
     assert list(recording.columns) == ["t_s", "Q_m3_s", "p_Pa"] and len(recording) == len(held) == 601
     assert snr > 0 and window[0] < window[1]
     assert np.all(np.diff(recording.p_Pa.to_numpy() % 1.0) == 0.0)  # quantised to 1 Pa
+
+
+def test_the_library_bulk_creep_is_the_generators_standard_linear_solid():
+    """Two discretisations of one physics: the whole solid creeping, the permeability on the total strain."""
+    from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel, InfusionParameters
+    from tissue_models.schedules import FlowSchedule
+
+    tissue = generator.Tissue(strain_coefficient_M=10.0, **BRAIN)
+    effects = generator.Effects(creep_fraction=1.0, creep_time_s=100.0)
+    t = np.arange(0.0, 1201.0, 10.0)
+    reference = generator.solve(tissue, effects, t, [0.0, 600.0], [1e-10, 0.0], cells=80)
+    clean = generator.solve(tissue, generator.Effects(), t, [0.0, 600.0], [1e-10, 0.0], cells=80)
+    parameters = InfusionParameters(**BRAIN, strain_coefficient_M=10.0, holmes_mow_alpha=0.0, solid_fraction_0=0.0,
+                                    line_compliance_m3_Pa=0.0, line_resistance_Pa_s_m3=1.0, backflow_opening_Pa=0.0,
+                                    backflow_conductance_m3_Pa_s=0.0, viscoelastic_fraction=1.0,
+                                    viscoelastic_time_s=100.0, sensor_offset_Pa=0.0, sensor_drift_Pa_s=0.0,
+                                    sensor_drift_time_s=1e9)
+    schedule = FlowSchedule.from_series(t, np.where(t < 600.0, 1e-10, 0.0))
+    model = InfusionModel(parameters, mechanisms=DEFAULT_MECHANISMS | {"bulk_viscoelasticity"}, n_cells=80)
+    library = model.solve(schedule, t).measured_pressure_Pa
+    effect = np.sqrt(np.mean((reference - clean) ** 2))
+    assert effect > 100.0  # Pa: the creep is large here
+    assert np.sqrt(np.mean((library - reference) ** 2)) < 0.03 * effect

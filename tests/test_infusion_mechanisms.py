@@ -1,12 +1,14 @@
-"""The optional infusion mechanisms: line compliance, backflow, tissue viscoelasticity, sensor drift."""
+"""The optional infusion mechanisms: line compliance, backflow, tissue viscoelasticity (wall or bulk), sensor drift."""
 
 import dataclasses
 import math
 
 import numpy as np
+import pytest
 from scipy.optimize import brentq
 
-from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel
+from kernel.validation import ParameterError
+from tissue_models.infusion import CATALOGUE, DEFAULT_MECHANISMS, InfusionModel
 from tissue_models.schedules import FlowSchedule
 
 FLOW = 1e-10
@@ -97,3 +99,42 @@ def test_tissue_viscoelasticity_creeps_like_a_kelvin_voigt_element(white_matter)
     elastic = model.cavity_compliance_m3_Pa * creeping.tip_pressure_Pa[1]
     stored = creeping.cavity_volume_m3[1] - elastic
     np.testing.assert_allclose(stored, model.creep_compliance_m3_Pa * creeping.tip_pressure_Pa[1], rtol=1e-4)
+
+
+def test_bulk_viscoelasticity_settles_where_the_total_strain_sets_the_permeability(white_matter):
+    """At rest the creep strain is f·p/H, so κ = κ0·exp(M(1+f)p/H): the Kirchhoff steady state with M(1+f)."""
+    p = white_matter
+    schedule = FlowSchedule.constant(FLOW, 1e10)
+    nominal = InfusionModel(p).solve(schedule, [1e10]).tip_pressure_Pa[0]
+    creeping = InfusionModel(p, mechanisms=with_("bulk_viscoelasticity")).solve(schedule, [1e10]).tip_pressure_Pa[0]
+    linear = FLOW * p.fluid_viscosity_Pa_s / (4 * math.pi * p.permeability_m2) * (1 / p.cavity_radius_m
+                                                                                   - 1 / p.outer_radius_m)
+    total_M = p.strain_coefficient_M * (1 + p.viscoelastic_fraction)
+    closed = p.aggregate_modulus_Pa / total_M * math.log1p(total_M * linear / p.aggregate_modulus_Pa)
+    np.testing.assert_allclose(creeping, closed, rtol=0.02)
+    assert creeping < 0.9 * nominal  # the creep opens the tissue: the pressure sinks at constant flow
+
+
+def test_bulk_viscoelasticity_conserves_volume_and_is_one_form_of_the_creep(white_matter):
+    schedule = FlowSchedule.from_program([(300.0, 0.0, 3 * FLOW), (900.0, 3 * FLOW, 3 * FLOW), (900.0, 0.0, 0.0)])
+    result = InfusionModel(white_matter, mechanisms=with_("bulk_viscoelasticity", "line_compliance"),
+                           n_cells=60).solve(schedule)
+    stored = (result.tissue_volume_m3 + result.cavity_volume_m3 + result.line_volume_m3 + result.outflow_volume_m3
+              + result.backflow_volume_m3)
+    np.testing.assert_allclose(stored, result.infused_volume_m3, rtol=0, atol=1e-3 * result.infused_volume_m3[-1])
+    with pytest.raises(ParameterError, match="two forms of one creep"):
+        InfusionModel(white_matter, mechanisms=with_("bulk_viscoelasticity", "tissue_viscoelasticity"))
+    with pytest.raises(ParameterError, match=r"creep fraction \[-\] > 0"):
+        InfusionModel(dataclasses.replace(white_matter, viscoelastic_fraction=0.0),
+                      mechanisms=with_("bulk_viscoelasticity"))
+    assert CATALOGUE.family("bulk_viscoelasticity") == "tissue_viscoelasticity"
+    assert CATALOGUE.family("backflow") == "backflow"
+    assert "(a form of `tissue_viscoelasticity`)" in CATALOGUE.markdown()
+
+
+def test_sensor_drift_settles_after_its_time(white_matter):
+    drifting = dataclasses.replace(white_matter, sensor_offset_Pa=10.0, sensor_drift_Pa_s=0.5, sensor_drift_time_s=50.0)
+    result = InfusionModel(drifting, mechanisms=with_("sensor_drift")).solve(FlowSchedule.constant(FLOW, 600.0))
+    drift = result.measured_pressure_Pa - result.tip_pressure_Pa - 10.0
+    np.testing.assert_allclose(drift, 25.0 * (1 - np.exp(-result.t_s / 50.0)), atol=1e-9)
+    assert drift[-1] == pytest.approx(25.0, rel=1e-5)  # s·τ: settled
