@@ -138,3 +138,16 @@ def test_sensor_drift_settles_after_its_time(white_matter):
     drift = result.measured_pressure_Pa - result.tip_pressure_Pa - 10.0
     np.testing.assert_allclose(drift, 25.0 * (1 - np.exp(-result.t_s / 50.0)), atol=1e-9)
     assert drift[-1] == pytest.approx(25.0, rel=1e-5)  # s·τ: settled
+
+
+def test_a_program_that_starts_with_the_pump_off_is_the_same_program_later(white_matter):
+    """A recorded series with a pump-off lead-in: the integrator must not step over the whole program."""
+    t = np.arange(0.0, 801.0, 2.0)
+    lead_in = FlowSchedule.from_series(t, np.where((t >= 100.0) & (t < 500.0), FLOW, 0.0))
+    at_once = FlowSchedule.from_series(t[:351], np.where((t[:351] >= 2.0) & (t[:351] < 402.0), FLOW, 0.0))
+    model = InfusionModel(white_matter, n_cells=60)
+    late = model.solve(lead_in, t).tip_pressure_Pa
+    early = model.solve(at_once, t[:351]).tip_pressure_Pa
+    assert late[t < 98.0].max() == 0.0
+    np.testing.assert_allclose(late[(t >= 98.0)][:351], early, rtol=1e-3, atol=1.0)
+    assert late.max() > 1000.0  # Pa: the infusion shows

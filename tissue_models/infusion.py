@@ -375,6 +375,13 @@ class InfusionModel:
         field_Pa = np.zeros((t_eval.size, n + 1)) if radial_fields else None
         steps = 0
         for times, flows in schedule.continuous_pieces():
+            if float(ca.norm_inf(state)) == 0.0 and flows[0] == 0.0:
+                # At rest with the pump off nothing moves, and the integrator, seeing no change,
+                # would step over the whole piece: start where the flow first rises.
+                pumping = np.flatnonzero(flows > 0.0)
+                if not pumping.size:
+                    continue
+                times, flows = times[pumping[0] - 1:], flows[pumping[0] - 1:]
             start, end = float(times[0]), float(times[-1])
             # Points exactly at a step get the later piece's value, equal to the earlier
             # one's because the state is continuous.
