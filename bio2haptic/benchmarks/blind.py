@@ -69,6 +69,8 @@ EFFECT_FORMS = {
                "sensor_delay": "library form, random fractional delay",
                "outside": "gas-spring (accumulator) stiffness k·x"},
 }
+# The infusion cases were fixed with these two nuisances (the refit now also frees the geometry).
+INFUSION_NUISANCE = ("permeability_m2", "youngs_modulus_Pa")
 NOISE_FLOOR = {"infusion": 8.0, "needle": 0.002, "actuator": 0.8, "damper": 15.0}  # σ of the null cases
 
 
@@ -126,6 +128,8 @@ def _perturbed(subject, rng):
             values[name] = float(np.exp(rng.uniform(-np.log(1 + NUISANCE_SPREAD), np.log(1 + NUISANCE_SPREAD))))
         return values
     for item in subject.free_nominal:
+        if subject.kind == "infusion" and item.name not in INFUSION_NUISANCE:
+            continue
         nominal = subject.initial(item.name)
         factor = float(np.exp(rng.uniform(-np.log(1 + NUISANCE_SPREAD), np.log(1 + NUISANCE_SPREAD))))
         values[item.name] = float(np.clip(nominal * factor if nominal else item.high * 0.05 * factor,

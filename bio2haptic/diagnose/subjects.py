@@ -120,7 +120,15 @@ def _tertiles(signal, names=("low", "mid", "high")):
 # -- infusion ---------------------------------------------------------------------------
 class InfusionSubject(Subject):
     kind = "infusion"  # base formulation: linear Darcy, rigid cavity
-    free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5))
+    # The geometry is fitted too: the cavity radius sets the wall's compliance and the flow
+    # resistance, ν the wall's compliance against the tissue's storage (G against H).
+    free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5),
+                    Free("cavity_radius_m", 5e-5, 2e-3,
+                         source="cannula and catheter tips of 0.1-1 mm radius (32 G to 1 mm catheters, Morrison "
+                                "et al. 1999; convection-enhanced delivery cannulas); ×2 margin each way"),
+                    Free("poisson_ratio", 0.2, 0.49, log=False,
+                         source="drained brain 0.35-0.45 (Basser 1992; Smith & García 2009), near-incompressible gel "
+                                "phantoms up to 0.49; 0.2 a margin below"))
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
     joint_explore = True  # a candidate's new parameters scanned on a joint grid (fit.Problem._fit)
     candidate_evaluations = 120  # the grid's three starts share them (engine.CANDIDATE_EVALUATIONS: 60)
