@@ -12,10 +12,10 @@ from bio2haptic.actuator.damper import damper_force
 from bio2haptic.cases import load_case
 from bio2haptic.cli import main
 from bio2haptic.benchmarks.blind import cases, run_case, score
-from bio2haptic.diagnose.engine import diagnose
+from bio2haptic.diagnose.engine import diagnose, forms, named
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.report import report_dict
-from bio2haptic.diagnose.subjects import DamperSubject
+from bio2haptic.diagnose.subjects import DamperSubject, subject_for
 
 NOISE_N = 15.0
 
@@ -137,3 +137,13 @@ def test_case_file_sets_the_nominal_model_and_hidden_creep_is_found(tmp_path, ca
                                                              "sensor_drift"}
     assert result["verdict"] == "tissue_viscoelasticity"
     assert result["improved"]["rmse_holdout"] < 0.7 * result["baseline"]["rmse_holdout"]
+
+
+def test_a_verdict_names_the_physics_family_and_the_report_its_form():
+    subject = subject_for("infusion")
+    assert named(subject, {"bulk_viscoelasticity"}) == "tissue_viscoelasticity"
+    assert named(subject, {"tissue_viscoelasticity"}) == "tissue_viscoelasticity"
+    assert named(subject, {"bulk_viscoelasticity", "backflow"}) == "backflow+tissue_viscoelasticity"
+    assert forms(subject, {"bulk_viscoelasticity", "backflow"}) == "bulk_viscoelasticity"
+    assert forms(subject, {"backflow"}) == ""
+    assert {"tissue_viscoelasticity", "bulk_viscoelasticity"} <= set(subject.library)
