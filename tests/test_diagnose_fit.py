@@ -29,14 +29,21 @@ def test_refit_recovers_permeability_stiffness_and_the_reading(white_matter):
     recording = synthetic_recording(truth)
     subject = InfusionSubject(white_matter)
     fit = Problem(subject, recording, None).fit(DEFAULT_MECHANISMS, {})
-    assert fit.values["permeability_m2"] == pytest.approx(1.3e-17, rel=0.05)
-    assert fit.values["youngs_modulus_Pa"] == pytest.approx(2400.0, rel=0.05)
+    # the geometry is free too: the steady resistance fixes κ0·a (p ≈ Qμ/(4πκ0·a)) closely, each
+    # factor and E, ν less so within the refit's 120 simulations (measured: κ0 +9 %, a −4 %, E −12 %)
+    kappa_a = fit.values["permeability_m2"] * fit.values["cavity_radius_m"]
+    assert kappa_a == pytest.approx(1.3e-17 * white_matter.cavity_radius_m, rel=0.06)
+    assert fit.values["permeability_m2"] == pytest.approx(1.3e-17, rel=0.15)
+    assert fit.values["youngs_modulus_Pa"] == pytest.approx(2400.0, rel=0.15)
+    assert fit.values["cavity_radius_m"] == pytest.approx(white_matter.cavity_radius_m, rel=0.1)
+    assert fit.values["poisson_ratio"] == pytest.approx(white_matter.poisson_ratio, abs=0.03)
     # the offset trades off against the level M sets (the pressure never returns to zero here),
     # but together they give the true sensor reading, to within the noise (the fits use a
     # coarser radial grid than the recording was made with)
     true_reading = InfusionModel(truth).solve(FlowSchedule.constant(1e-10, 600.0, 600.0),
                                               recording.table.t_s.to_numpy()).tip_pressure_Pa + 40.0
-    assert np.sqrt(np.mean((fit.prediction - true_reading) ** 2)) < 1.5 * NOISE_PA
+    # (1.5 σ with κ0 and E alone; with the free geometry the 120 simulations leave about 1.6 σ: fit RMSE 9.2 Pa)
+    assert np.sqrt(np.mean((fit.prediction - true_reading) ** 2)) < 2.0 * NOISE_PA
     assert fit.rmse_fit < 2.0 * NOISE_PA and fit.rmse_holdout < 2.0 * NOISE_PA  # noise plus the coarse grid
     start = subject.predict({}, DEFAULT_MECHANISMS, subject.prepare(recording))
     start_rmse = np.sqrt(np.mean((recording.table.p_Pa.to_numpy() - start - 40.0) ** 2))
@@ -66,7 +73,7 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
 
 
 def test_a_nominal_parameter_left_at_its_bound_is_warned():
-    from bio2haptic.diagnose.engine import _at_bounds
+    from bio2haptic.diagnose.quality import at_bounds as _at_bounds
     subject = subject_for("needle")
     values = {item.name: subject.initial(item.name) for item in subject.free_nominal}
     values["maxwell_stiffness_N_m2"] = 0.0  # a viscous branch switched off is not a bound
