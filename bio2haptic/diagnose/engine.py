@@ -42,6 +42,7 @@ import numpy as np
 
 from kernel.validation import ParameterError
 
+from .contenders import polish, preferred
 from .fit import Model, Problem, free_parameters
 from .locate import mismatch_windows, noise_model, periodic_line
 from .quality import at_bounds, fit_quality  # noqa: F401  (fit_quality is public here too)
@@ -302,21 +303,26 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     if getattr(subject, "far_start", True) and _moved_far(subject, baseline.values):
         starts.append({})
     fitted = []
+    budget = getattr(subject, "candidate_evaluations", CANDIDATE_EVALUATIONS)
     for mechanism in subject.library:
         if mechanism in nominal or misfit:
             continue
         say(f"trying {mechanism}")
-        budget = getattr(subject, "candidate_evaluations", CANDIDATE_EVALUATIONS)
         fits = [problem.fit(nominal | {mechanism}, start, budget, hold=True) for start in starts]
         fitted.append(min(fits, key=lambda model: model.rmse_fit))
     noise = _noise([baseline, *fitted])
     nominal_names = {item.name for item in free_parameters(subject, nominal)}
-    candidates = []
+    candidates, polished = [], False
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
         candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
         accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
+        if len(accepted) > 1 and not polished:  # several win: compare them fitted further (contenders.py)
+            fitted = polish(problem, fitted, accepted, budget, say)
+            noise, polished = _noise([baseline, *fitted]), True
+            candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
+            accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if not accepted:
             break
         # A candidate may win only because its fit found better values of the nominal
@@ -329,13 +335,15 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
             break
         baseline = again
         mismatch = _windows(problem, baseline, phase, regimes)
-    improved = accepted[0].model if fitted and accepted else None
+    improved = preferred(subject, accepted, nominal, EVIDENCE_NATS).model if fitted and accepted else None
     if improved is not None and (significant(_windows(problem, improved, phase, regimes)) or above_noise(improved)):
         # forward selection: every other mechanism added to the best single, even one that
         # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
         first_family = named(subject, best_single.mechanisms - nominal)
-        for other, _, _ in sorted(candidates, key=lambda c: -c.evidence_nats)[1:]:
+        for other, _, _ in sorted(candidates, key=lambda c: -c.evidence_nats):
+            if other is best_single:
+                continue
             (extra,) = other.mechanisms - nominal
             if named(subject, {extra}) == first_family:  # two forms of one physics are not a pair
                 continue
