@@ -29,8 +29,11 @@ def test_refit_recovers_permeability_stiffness_and_the_reading(white_matter):
     recording = synthetic_recording(truth)
     subject = InfusionSubject(white_matter)
     fit = Problem(subject, recording, None).fit(DEFAULT_MECHANISMS, {})
-    # the geometry is free too: the steady resistance fixes κ0·a (p ≈ Qμ/(4πκ0·a)) closely, each
-    # factor and E, ν less so within the refit's 120 simulations (measured: κ0 +9 %, a −4 %, E −12 %)
+    # The geometry is free too, and one constant-flow step does not separate it from the tissue:
+    # the plateau fixes κ0·a (p ≈ Qμ/(4πκ0·a) for a ≪ b), the transient only combinations of the
+    # wall's compliance πa³/G (G from E, ν) with the storage 1/H and M. The refit stops on that
+    # valley, not for want of simulations: 120 and 400 give the same optimum (measured: κ0·a
+    # +4.4 %, κ0 +9 %, a −4 %, E −12 %, M −16 %, ν −0.011).
     kappa_a = fit.values["permeability_m2"] * fit.values["cavity_radius_m"]
     assert kappa_a == pytest.approx(1.3e-17 * white_matter.cavity_radius_m, rel=0.06)
     assert fit.values["permeability_m2"] == pytest.approx(1.3e-17, rel=0.15)
@@ -42,8 +45,7 @@ def test_refit_recovers_permeability_stiffness_and_the_reading(white_matter):
     # coarser radial grid than the recording was made with)
     true_reading = InfusionModel(truth).solve(FlowSchedule.constant(1e-10, 600.0, 600.0),
                                               recording.table.t_s.to_numpy()).tip_pressure_Pa + 40.0
-    # (1.5 σ with κ0 and E alone; with the free geometry the 120 simulations leave about 1.6 σ: fit RMSE 9.2 Pa)
-    assert np.sqrt(np.mean((fit.prediction - true_reading) ** 2)) < 2.0 * NOISE_PA
+    assert np.sqrt(np.mean((fit.prediction - true_reading) ** 2)) < 1.5 * NOISE_PA  # measured 1.12 σ
     assert fit.rmse_fit < 2.0 * NOISE_PA and fit.rmse_holdout < 2.0 * NOISE_PA  # noise plus the coarse grid
     start = subject.predict({}, DEFAULT_MECHANISMS, subject.prepare(recording))
     start_rmse = np.sqrt(np.mean((recording.table.p_Pa.to_numpy() - start - 40.0) ** 2))

@@ -18,7 +18,9 @@
    noise model for every candidate. A mechanism is accepted if its evidence exceeds
    :data:`EVIDENCE_NATS` *and* it cuts the held-out RMSE by at least
    :data:`MIN_IMPROVEMENT` (or, for a local effect, the squared error inside the held-out
-   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When mismatch remains after the
+   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When several win, the best are
+   fitted further before they are compared, and a family's further form must beat the
+   first forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
    best single mechanism, every other mechanism is added to it (forward selection); the
    pair must win over the single by the same rule, and its second mechanism must remove at
    least :data:`MIN_SECOND_SHARE` of the held-out squared error the first one removed.
