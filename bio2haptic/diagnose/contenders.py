@@ -6,11 +6,13 @@ other"). Two rules decide between the winners:
 
 1. **Polish the contenders** (:func:`polish`). A candidate's fit spends most of its budget
    on a coarse scan of its new parameters and short least-squares runs from two grid points,
-   with the nominal model's parameters free as well. When several candidates win, their
-   order can then be one of convergence, not of physics: on blind case 1022 (line compliance
-   at SNR 4) the line-compliance candidate reached 15.5 Pa, its true parameters give 9.8 Pa,
-   and bulk creep won at 13.2 Pa. So the best :data:`CONTENDERS` winners are each fitted
-   further, from their own optimum, before they are compared.
+   with the nominal model's parameters free as well. The winners' order can then be one of
+   convergence, not of physics: on blind case 1022 (line compliance at SNR 4) the
+   line-compliance candidate reached 15.5 Pa, its true parameters give 9.8 Pa, and bulk
+   creep won at 13.2 Pa. A lone winner left short of its optimum makes a second mechanism
+   look needed (case 1028: creep at SNR 8, named with a drift that only finished the
+   creep's fit). So the best :data:`CONTENDERS` winners are each fitted further, from their
+   own optimum, before they are compared and before any pair is tried.
 2. **A further form must earn its place** (:func:`preferred`). A family's further forms
    (``Mechanism(family=...)``, e.g. ``bulk_viscoelasticity`` of ``tissue_viscoelasticity``)
    widen what the library can fit. A further form is named only when its held-out evidence

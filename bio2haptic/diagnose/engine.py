@@ -18,9 +18,9 @@
    noise model for every candidate. A mechanism is accepted if its evidence exceeds
    :data:`EVIDENCE_NATS` *and* it cuts the held-out RMSE by at least
    :data:`MIN_IMPROVEMENT` (or, for a local effect, the squared error inside the held-out
-   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). When several win, the best are
-   fitted further before they are compared, and a family's further form must beat the
-   first forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
+   residual's mismatch windows by :data:`MIN_LOCAL_GAIN`). The best winners are fitted
+   further before they are compared, and a family's further form must beat the first
+   forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
    best single mechanism, every other mechanism is added to it (forward selection); the
    pair must win over the single by the same rule, and its second mechanism must remove at
    least :data:`MIN_SECOND_SHARE` of the held-out squared error the first one removed.
@@ -320,7 +320,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
         candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
         accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
-        if len(accepted) > 1 and not polished:  # several win: compare them fitted further (contenders.py)
+        if accepted and not polished:  # the winners fitted further before they are compared (contenders.py)
             fitted = polish(problem, fitted, accepted, budget, say)
             noise, polished = _noise([baseline, *fitted]), True
             candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
