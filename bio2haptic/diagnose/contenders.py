@@ -12,7 +12,9 @@ other"). Two rules decide between the winners:
    creep won at 13.2 Pa. A lone winner left short of its optimum makes a second mechanism
    look needed (case 1028: creep at SNR 8, named with a drift that only finished the
    creep's fit). So the best :data:`CONTENDERS` winners are each fitted further, from their
-   own optimum, before they are compared and before any pair is tried.
+   own optimum, before they are compared and before any pair is tried. A subject asks for
+   this with ``polish_winners`` (the infusion subject; the other kinds' benchmarks were not
+   re-measured with it).
 2. **A further form must earn its place** (:func:`preferred`). A family's further forms
    (``Mechanism(family=...)``, e.g. ``bulk_viscoelasticity`` of ``tissue_viscoelasticity``)
    widen what the library can fit. A further form is named only when its held-out evidence

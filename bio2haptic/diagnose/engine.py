@@ -320,7 +320,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
         candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
         accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
-        if accepted and not polished:  # the winners fitted further before they are compared (contenders.py)
+        if accepted and not polished and getattr(subject, "polish_winners", False):  # contenders.py
             fitted = polish(problem, fitted, accepted, budget, say)
             noise, polished = _noise([baseline, *fitted]), True
             candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]

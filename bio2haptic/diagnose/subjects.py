@@ -144,6 +144,7 @@ class InfusionSubject(Subject):
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
     joint_explore = True  # a candidate's new parameters scanned on a joint grid (fit.Problem._fit)
     candidate_evaluations = 120  # the grid's three starts share them (engine.CANDIDATE_EVALUATIONS: 60)
+    polish_winners = True  # winners fitted further before they are compared (contenders.py; measured here only)
 
     def __init__(self, parameters: InfusionParameters | None = None):
         self.parameters = parameters or load_parameter_set("brain_white_matter", InfusionParameters).values
