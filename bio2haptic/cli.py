@@ -2,6 +2,9 @@
 
 Each command imports the library it needs when it runs, so ``bio2haptic --version`` and
 ``bio2haptic cases`` answer without loading the numerical stack.
+
+The module is long (about 480 lines) because it declares every rendering and diagnosis
+command's arguments and help texts; the rig, batch and tool commands are in their own modules.
 """
 
 from __future__ import annotations

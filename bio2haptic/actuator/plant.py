@@ -18,6 +18,9 @@ Below 5 kHz carrier the switching is simulated inside the period (sub-steps with
 exact on-time of each); from 5 kHz on the averaged drive is used, with the analytic ripple
 amplitude shrinking the play thresholds (a dither of amplitude ΔI/2 lowers a play's
 threshold by ΔI/2).
+
+The module is long (about 470 lines) because the chain above is one step function: each
+mechanism's equations sit next to the parameters and the state they use.
 """
 
 from __future__ import annotations

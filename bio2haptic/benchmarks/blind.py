@@ -15,6 +15,9 @@ physics, so it cannot count towards the SNR).
 Where possible an effect is generated with another functional form than the library's
 (marked ``other form`` in :data:`EFFECT_FORMS`), so the test is not circular; effects
 outside the library have ``unexplained`` as the right answer.
+
+The module is long (about 490 lines) because each kind's generator states its hidden
+effects in its own functional form, next to the scorer that reads the labels they set.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ diagnosis may propose, the base formulation and the ranges of the parameters eac
 adds are read from the model's declared catalogue (:mod:`kernel.mechanisms`); a subject adds
 the nominal model's free parameters, scans and labels. ``scans`` names the parameters that
 move events in time, which are scanned over a grid first.
+
+The module is long (about 510 lines) because it holds the four kinds' subjects side by side
+with their shared base: each is short, and a new kind's subject is written by reading the others.
 """
 
 from __future__ import annotations
