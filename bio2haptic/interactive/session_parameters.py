@@ -94,15 +94,25 @@ def infusion_view(model: InfusionModel, values: dict) -> SimpleNamespace:
     shear = E / (2.0 * (1.0 + nu))
     law = dataclasses.replace(model.law, aggregate_modulus_Pa=aggregate) if isinstance(model.law, PermeabilityLaw) \
         else model.law
+    mechanisms = model.mechanisms
     capacitance = [volume / aggregate for volume in model.grid.volumes_m3]
-    if "cavity_compliance" in model.mechanisms:
+    if "cavity_compliance" in mechanisms:
         capacitance[0] = capacitance[0] + math.pi * a**3 / shear
+    if "line_compliance" in mechanisms:  # the unknowns in the model's order: tissue, line, wall store, bulk stores
+        capacitance.append(p.line_compliance_m3_Pa)
+    creeping = bool({"tissue_viscoelasticity", "bulk_viscoelasticity"} & mechanisms)
+    creep_compliance = p.viscoelastic_fraction * math.pi * a**3 / shear
+    if creeping:
+        capacitance.append(creep_compliance)
+    if "bulk_viscoelasticity" in mechanisms:
+        capacitance += [p.viscoelastic_fraction * volume / aggregate for volume in model.grid.volumes_m3]
     conductance = ca.vertcat(*[g * p.permeability_m2 / p.fluid_viscosity_Pa_s
                                for g in model.grid.geometric_conductance_m])
-    return SimpleNamespace(parameters=p, mechanisms=model.mechanisms, grid=model.grid, law=law,
+    return SimpleNamespace(parameters=p, mechanisms=mechanisms, grid=model.grid, law=law,
                            _conductance_m3_s_Pa=conductance, unknowns=model.unknowns,
-                           creep_compliance_m3_Pa=p.viscoelastic_fraction * math.pi * a**3 / shear,
-                           capacitance_m3_Pa=ca.vertcat(*capacitance))
+                           _creeping=creeping, _wall_store=model._wall_store,
+                           creep_compliance_m3_Pa=creep_compliance,
+                           _capacitance_m3_Pa=ca.vertcat(*capacitance), capacitance_m3_Pa=ca.vertcat(*capacitance))
 
 
 def used(entries: list[Entry], build) -> list[Entry]:
