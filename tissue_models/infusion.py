@@ -183,14 +183,9 @@ class InfusionModel:
             solid_fraction_0=p.solid_fraction_0,
         )
         grid = RadialGrid.stretched(p.cavity_radius_m, p.outer_radius_m, self.n_cells, float(self.stretching))
-        capacitance = grid.volumes_m3 / p.aggregate_modulus_Pa
         object.__setattr__(self, "mechanisms", mechanisms)
-        if "cavity_compliance" in mechanisms:
-            capacitance[0] += self.cavity_compliance_m3_Pa
-        if "line_compliance" in mechanisms:
-            if p.line_compliance_m3_Pa <= 0.0:
-                raise ParameterError("the line_compliance mechanism needs line compliance [m^3/Pa] > 0")
-            capacitance = np.append(capacitance, p.line_compliance_m3_Pa)  # the line follows the tissue nodes
+        if "line_compliance" in mechanisms and p.line_compliance_m3_Pa <= 0.0:
+            raise ParameterError("the line_compliance mechanism needs line compliance [m^3/Pa] > 0")
         creeping = {"tissue_viscoelasticity", "bulk_viscoelasticity"} & mechanisms
         if len(creeping) > 1:
             raise ParameterError("tissue_viscoelasticity and bulk_viscoelasticity are two forms of one creep; "
@@ -198,11 +193,8 @@ class InfusionModel:
         if creeping and not (p.viscoelastic_fraction > 0.0 and p.viscoelastic_time_s > 0.0):
             raise ParameterError(f"{min(creeping)} needs viscoelastic creep fraction [-] > 0 and retardation time "
                                  f"[s] > 0, got {p.viscoelastic_fraction:g} and {p.viscoelastic_time_s:g}")
-        if creeping:  # then the wall's creep element (and with bulk creep, one per tissue node)
-            wall = p.viscoelastic_fraction * math.pi * p.cavity_radius_m**3 / p.shear_modulus_Pa
-            capacitance = np.append(capacitance, wall)
-        if "bulk_viscoelasticity" in mechanisms:
-            capacitance = np.append(capacitance, p.viscoelastic_fraction * grid.volumes_m3 / p.aggregate_modulus_Pa)
+        capacitance = np.array(unknown_capacitances(p, grid.volumes_m3, mechanisms, p.aggregate_modulus_Pa,
+                                                    p.shear_modulus_Pa), dtype=float)
         object.__setattr__(self, "law", law)
         object.__setattr__(self, "grid", grid)
         object.__setattr__(self, "_capacitance_m3_Pa", capacitance)
@@ -467,6 +459,27 @@ class InfusionModel:
         new_state = InfusionState(state.t_s + dt, pressure, state.outflow_volume_m3 + dt * drained,
                                   state.backflow_volume_m3 + dt * backflow)
         return new_state, float(pressure[0])
+
+
+def unknown_capacitances(p, volumes_m3, mechanisms, aggregate_Pa, shear_Pa) -> list:
+    """C [m³/Pa] of each unknown, in the model's order: the tissue nodes (V_i/H, the cavity's
+    πa³/G added to the first with ``cavity_compliance``), the line, the wall's creep element
+    (f·πa³/G), the tissue nodes' creep elements (f·V_i/H, ``bulk_viscoelasticity``).
+
+    Plain arithmetic on ``p``'s values, so numbers or CasADi symbols both work (the
+    interactive step rebuilds it from its run-time vector).
+    """
+    capacitance = [volume / aggregate_Pa for volume in volumes_m3]
+    cavity_m3_Pa = math.pi * p.cavity_radius_m**3 / shear_Pa
+    if "cavity_compliance" in mechanisms:
+        capacitance[0] = capacitance[0] + cavity_m3_Pa
+    if "line_compliance" in mechanisms:
+        capacitance.append(p.line_compliance_m3_Pa)
+    if {"tissue_viscoelasticity", "bulk_viscoelasticity"} & mechanisms:
+        capacitance.append(p.viscoelastic_fraction * cavity_m3_Pa)
+    if "bulk_viscoelasticity" in mechanisms:
+        capacitance += [p.viscoelastic_fraction * volume / aggregate_Pa for volume in volumes_m3]
+    return capacitance
 
 
 def _piecewise_linear(time, times_s: np.ndarray, values: np.ndarray):

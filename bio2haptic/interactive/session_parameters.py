@@ -24,7 +24,7 @@ from types import SimpleNamespace
 
 import casadi as ca
 
-from tissue_models.infusion import InfusionModel, InfusionParameters
+from tissue_models.infusion import InfusionModel, InfusionParameters, unknown_capacitances
 from tissue_models.needle import NeedleLayer, NeedleParameters
 from tissue_models.permeability import PermeabilityLaw
 from kernel.validation import Bounds, ParameterError, bounds_of
@@ -84,7 +84,8 @@ def infusion_candidates(model: InfusionModel) -> list[Entry]:
 def infusion_view(model: InfusionModel, values: dict) -> SimpleNamespace:
     """What ``InfusionModel.net_inflow`` reads, rebuilt from the named values (numbers or symbols).
 
-    The same formulas as ``InfusionModel.__post_init__`` (H, G, C = V/H + πa³/G, the face
+    The same formulas as ``InfusionModel.__post_init__`` (H, G, the capacitances of
+    :func:`~tissue_models.infusion.unknown_capacitances`, the face
     conductances κ/μ·4π/(1/r_i − 1/r_{i+1})) on the model's own grid and permeability law.
     """
     p = SimpleNamespace(**{f.name: values.get(f.name, getattr(model.parameters, f.name))
@@ -94,25 +95,14 @@ def infusion_view(model: InfusionModel, values: dict) -> SimpleNamespace:
     shear = E / (2.0 * (1.0 + nu))
     law = dataclasses.replace(model.law, aggregate_modulus_Pa=aggregate) if isinstance(model.law, PermeabilityLaw) \
         else model.law
-    mechanisms = model.mechanisms
-    capacitance = [volume / aggregate for volume in model.grid.volumes_m3]
-    if "cavity_compliance" in mechanisms:
-        capacitance[0] = capacitance[0] + math.pi * a**3 / shear
-    if "line_compliance" in mechanisms:  # the unknowns in the model's order: tissue, line, wall store, bulk stores
-        capacitance.append(p.line_compliance_m3_Pa)
-    creeping = bool({"tissue_viscoelasticity", "bulk_viscoelasticity"} & mechanisms)
-    creep_compliance = p.viscoelastic_fraction * math.pi * a**3 / shear
-    if creeping:
-        capacitance.append(creep_compliance)
-    if "bulk_viscoelasticity" in mechanisms:
-        capacitance += [p.viscoelastic_fraction * volume / aggregate for volume in model.grid.volumes_m3]
+    capacitance = ca.vertcat(*unknown_capacitances(p, model.grid.volumes_m3, model.mechanisms, aggregate, shear))
     conductance = ca.vertcat(*[g * p.permeability_m2 / p.fluid_viscosity_Pa_s
                                for g in model.grid.geometric_conductance_m])
-    return SimpleNamespace(parameters=p, mechanisms=mechanisms, grid=model.grid, law=law,
+    return SimpleNamespace(parameters=p, mechanisms=model.mechanisms, grid=model.grid, law=law,
                            _conductance_m3_s_Pa=conductance, unknowns=model.unknowns,
-                           _creeping=creeping, _wall_store=model._wall_store,
-                           creep_compliance_m3_Pa=creep_compliance,
-                           _capacitance_m3_Pa=ca.vertcat(*capacitance), capacitance_m3_Pa=ca.vertcat(*capacitance))
+                           _creeping=model._creeping, _wall_store=model._wall_store,
+                           creep_compliance_m3_Pa=p.viscoelastic_fraction * math.pi * a**3 / shear,
+                           _capacitance_m3_Pa=capacitance, capacitance_m3_Pa=capacitance)
 
 
 def used(entries: list[Entry], build) -> list[Entry]:
