@@ -259,6 +259,18 @@ def test_sensor_drift_mechanism_reads_offset_plus_drift(brain):
     np.testing.assert_array_equal(plain.measured_force_N, plain.force_N)
 
 
+def test_sensor_drift_settles_after_its_time(brain):
+    """s·τ·(1 − e^(−t/τ)): the rate s at first, the level s·τ once t ≫ τ (the infusion's drift family)."""
+    settling = dataclasses.replace(brain, sensor_drift_N_s=2e-3, sensor_drift_time_s=1.0)
+    model = NeedleModel(settling, mechanisms=NeedleModel(settling).mechanisms | {"sensor_drift"})
+    result = model.simulate(NeedleMotion.standard(depth_m=5e-3, hold_s=4.0))
+    drift = result.measured_force_N - result.force_N
+    early, late = result.t_s < 0.02, result.t_s > 10 * 1.0
+    assert late.sum() > 100
+    np.testing.assert_allclose(drift[early], 2e-3 * result.t_s[early], rtol=0.02, atol=1e-12)
+    np.testing.assert_allclose(drift[late], 2e-3 * 1.0, rtol=1e-4)
+
+
 def test_liver_set_gives_the_magnitudes_it_was_measured_with():
     """needle_liver quotes medians of 38 de Jong & Dankelman insertions (benchmarks/de_jong_liver.py)."""
     liver = load_needle_parameters("needle_liver").values

@@ -44,8 +44,8 @@ from kernel.mechanisms import Catalogue, Mechanism, MechanismParameter
 from kernel.ops import CasadiMath, NumpyMath, PythonMath, RolledStep
 from kernel.simulation import SeriesResult
 from kernel.parameters import ParameterSet, check_keys, parse_meta, parse_values, table
-from kernel.validation import (ParameterError, bounded, check_bounds, check_increasing, check_positive, check_range,
-                               store_floats)
+from kernel.validation import (Bounds, ParameterError, bounded, check_bounds, check_increasing, check_positive,
+                               check_range, store_floats)
 
 from . import needle_compiled
 from .parameter_sets import read_toml
@@ -69,10 +69,17 @@ CATALOGUE = Catalogue("needle", [
     Mechanism("extra_membrane", "a membrane inside the tissue at extra_membrane_depth_m (a vessel or ventricle "
               "wall) with its own rupture force and stiffness",
               (MechanismParameter("extra_membrane_depth_m", "m", 1e-4, 0.3, log=False),
-               MechanismParameter("extra_membrane_rupture_force_N", "N", 0.002, 0.5),
-               MechanismParameter("extra_membrane_stiffness_a2_N_m2", "N/m^2", 100.0, 1e5))),
-    Mechanism("sensor_drift", "the force sensor reads F + sensor_offset_N + sensor_drift_N_s·t",
-              (MechanismParameter("sensor_drift_N_s", "N/s", -0.01, 0.01, log=False),)),
+               # up to organ-deep ruptures: 1.57 N at 56 mm in bovine liver (de Jong & Dankelman 2017,
+               # docs/diagnosis.md); a2 up to 5 N after 0.7 mm of dimpling
+               MechanismParameter("extra_membrane_rupture_force_N", "N", 0.002, 5.0),
+               MechanismParameter("extra_membrane_stiffness_a2_N_m2", "N/m^2", 100.0, 1e7))),
+    # The infusion's drift family: a warm-up settling after τ_d, linear when τ_d is long. The rate
+    # reaches 0.05 N/s: a load cell's warm-up of 5 % of a 1-2 N liver span within a few seconds.
+    Mechanism("sensor_drift", "the force sensor reads F + sensor_offset_N + s·τ_d·(1 − exp(−t/τ_d)): a warm-up "
+              "that settles after τ_d, a linear drift s·t when τ_d is long",
+              (MechanismParameter("sensor_drift_N_s", "N/s", -0.05, 0.05, log=False),
+               MechanismParameter("sensor_drift_time_s", "s", 2.0, 1e5)),
+              source="first-order settling of a transducer after power-on (a form, not a measured value)"),
 ])
 MECHANISMS = CATALOGUE.names
 DEFAULT_MECHANISMS = CATALOGUE.nominal
@@ -140,6 +147,9 @@ class NeedleParameters:
     extra_membrane_stiffness_a2_N_m2: float = bounded("extra membrane stiffness a2", "N/m^2", 0.0, 1e8)
     sensor_offset_N: float = bounded("force sensor offset", "N", -100.0, 100.0, low_inclusive=True)
     sensor_drift_N_s: float = bounded("force sensor drift", "N/s", -10.0, 10.0, low_inclusive=True)
+    sensor_drift_time_s: float = dataclasses.field(default=1e9, metadata={"bounds": Bounds(
+        "force sensor drift settling time", "s", 1.0, 1e9, low_inclusive=True,
+        hint="1e9 s is a linear drift over any recording")})
 
     def __post_init__(self) -> None:
         store_floats(self, [f.name for f in dataclasses.fields(self) if f.name != "layers"])
@@ -591,7 +601,9 @@ class NeedleModel:
         """What the force sensor reads: the force, plus offset and drift with ``sensor_drift``."""
         if "sensor_drift" not in self.mechanisms:
             return force_N
-        return force_N + self.parameters.sensor_offset_N + self.parameters.sensor_drift_N_s * np.asarray(t_s)
+        settle = self.parameters.sensor_drift_time_s  # s·τ·(1 − e^(−t/τ)) → s·t for τ ≫ t
+        drift = -self.parameters.sensor_drift_N_s * settle * np.expm1(-np.asarray(t_s) / settle)
+        return force_N + self.parameters.sensor_offset_N + drift
 
     @property
     def _sizes(self) -> tuple[int, int]:

@@ -229,6 +229,20 @@ class InfusionSubject(Subject):
 
 # -- needle -----------------------------------------------------------------------------
 MEMBRANE_START_DIMPLING_M = 1e-3
+MEMBRANE_PLACEMENT = ("extra_membrane_depth_m", "extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2")
+MEMBRANE_SCAN_N = (0.005, 0.1)  # the extra membrane's rupture forces scanned on a brain-sized recording
+
+
+def membrane_forces_N(force_N: np.ndarray) -> np.ndarray:
+    """Rupture forces an extra membrane's scan tries: 0.005-0.1 N, up to half the recorded span when it is larger.
+
+    A membrane deep in liver or a phantom ruptures at a force of the order of the capsule's
+    (0.3-1.6 N, de Jong & Dankelman 2017); the grid keeps its step (a factor of 1.8) over the wider span.
+    """
+    low, high = MEMBRANE_SCAN_N
+    top = max(high, 0.5 * float(np.nanmax(force_N) - np.nanmin(force_N)))
+    step = (high / low) ** (1.0 / 5.0)
+    return np.geomspace(low, top, int(round(np.log(top / low) / np.log(step))) + 1)
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
 
 # Bounds of the needle's nominal refit: physical ranges spanning the tissues a needle recording
@@ -348,14 +362,20 @@ class NeedleSubject(Subject):
     def scans(self, prepared) -> dict:
         """The events first: contact onset, puncture depth and force (with the levels after it).
 
-        Read off the recording (:func:`event_options`) and tried jointly; the extra
-        membrane's depth on a 0.25 mm grid and its force and stiffness. All are refined by
-        the local fit afterwards, except the membrane's depth.
+        Read off the recording (:func:`event_options`: force drops and steps up) and tried
+        jointly; the extra membrane's depth on a 0.25 mm grid with three strengths, then its
+        force and stiffness (:func:`membrane_forces_N`, sized to the recording). All are refined
+        by the local fit afterwards, except the membrane's depth.
         """
         z = prepared["motion"].z_m
         depths = np.arange(0.5e-3, np.ptp(z) - 0.25e-3, 0.25e-3)
-        membranes = [(force, force / dimpling**2) for force in np.geomspace(0.005, 0.1, 6)
+        forces = membrane_forces_N(prepared["force"])
+        membranes = [(force, force / dimpling**2) for force in forces
                      for dimpling in (0.3e-3, 0.6e-3, 1e-3, 2e-3)]  # rupture force and the dimpling it takes
+        # the depth with a weak, a middling and a strong membrane: a depth scanned with one
+        # strength alone lands where that strength fits, not where the recording's membrane is
+        strengths = [(force, force / MEMBRANE_START_DIMPLING_M**2) for force in forces[[0, len(forces) // 2, -1]]]
+        placed = [(depth, *strength) for depth in depths for strength in strengths]
         reading = (prepared["t"], z, prepared["force"], self.parameters.stick_speed_m_s, self.initial("maxwell_time_s"))
         names = ("contact_onset_m", "puncture_depth_m", "rupture_force_N", "contact_linear_share", "cutting_force_N",
                  "friction_N_m", "maxwell_stiffness_N_m2", "rupture_speed_exponent", "maxwell_time_s")
@@ -368,7 +388,7 @@ class NeedleSubject(Subject):
             fitted = [(*option, deep) for option in fitted for deep in (1.0, self._homogeneous)]
             names = (*names, DEEP_LAYERS.name)
         return {names: (events, True, [(fitted, event_samples(z))]),
-                "extra_membrane_depth_m": (depths, False),
+                MEMBRANE_PLACEMENT: (placed, False),
                 ("extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2"): (membranes, True)}
 
     def late_scans(self, prepared, values: dict) -> dict:
