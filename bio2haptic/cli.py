@@ -193,13 +193,12 @@ def _overrides(settings: list[str]) -> dict[str, float]:
 
 
 def _infusion_cases(args: argparse.Namespace) -> list[Case]:
-    from tissue_models.schedules import check_flow
+    from tissue_models.schedules import check_infusion_flow
 
     if args.kappa is None:
         raise ValueError("--Q needs --kappa (tissue permeability [m^2], e.g. 1e-17)")
     for flow in args.Q:
-        if check_flow("flow rate Q", flow) == 0.0:
-            raise ValueError("flow rate Q [m^3/s] must be positive for an infusion, got 0")
+        check_infusion_flow("flow rate Q", flow)
     playback = 60.0 if args.playback_s is None else args.playback_s
     overrides = _overrides(args.set)
     return [Case(name=f"Q{flow:g}_kappa{kappa:g}", title=f"Infusion, Q = {flow:.3g} m³/s, κ0 = {kappa:.3g} m²",

@@ -44,6 +44,12 @@ def test_bad_flow_rate(flow):
         FlowSchedule.constant(flow, 600.0)
 
 
+@pytest.mark.parametrize("flow", [-1e-10, 5.0])
+def test_an_infusion_flow_out_of_range_is_reported_against_the_range_it_accepts(flow):
+    with pytest.raises(ParameterError, match=r"is outside the accepted range \(0, 1e-08\]"):  # 0 is refused too
+        FlowSchedule.constant(flow, 600.0)
+
+
 def test_zero_flow_is_refused_for_an_infusion():
     with pytest.raises(ParameterError, match="must be positive"):
         FlowSchedule.constant(0.0, 600.0)

@@ -71,7 +71,8 @@ def test_render_refuses_to_overwrite_without_force(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("arguments, words", [
-    (["render", "--Q", "-1e-10", "--kappa", "1e-17"], "flow rate Q"),
+    (["render", "--Q", "-1e-10", "--kappa", "1e-17"], "flow rate Q [m^3/s] = -1e-10 is outside the accepted range (0, 1e-08]"),
+    (["render", "--Q", "1", "--kappa", "1e-17"], "flow rate Q [m^3/s] = 1 is outside the accepted range (0, 1e-08]"),
     (["render", "--Q", "1e-10", "--kappa", "1e-11"], "mm^2"),
     (["render", "--Q", "nan", "--kappa", "1e-17"], "finite"),
     (["render", "--Q", "1e-10"], "--kappa"),

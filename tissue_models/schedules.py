@@ -18,12 +18,28 @@ MAX_FLOW_M3_S = 1e-8
 UL_PER_MIN_IN_M3_S = 1e-9 / 60.0
 
 
-def check_flow(name: str, value) -> float:
-    """A pump flow rate [m³/s], zero allowed (pump stopped)."""
+def _check_flow(name: str, value, *, zero_allowed: bool) -> float:
     try:
-        return check_range(name, value, "m^3/s", 0.0, MAX_FLOW_M3_S, low_inclusive=True)
+        return check_range(name, value, "m^3/s", 0.0, MAX_FLOW_M3_S, low_inclusive=zero_allowed)
     except ParameterError as error:
         raise ParameterError(f"{error} (1 uL/min = {UL_PER_MIN_IN_M3_S:.4g} m^3/s)") from None
+
+
+def check_flow(name: str, value) -> float:
+    """A pump flow rate [m³/s], zero allowed (pump stopped)."""
+    return _check_flow(name, value, zero_allowed=True)
+
+
+def check_infusion_flow(name: str, value) -> float:
+    """The flow rate [m³/s] of an infusion: positive, so a value out of range is reported
+    against (0, MAX_FLOW_M3_S], and zero gets a message of its own."""
+    try:
+        stopped = check_flow(name, value) == 0.0
+    except ParameterError:
+        stopped = False
+    if stopped:
+        raise ParameterError(f"{name} [m^3/s] must be positive for an infusion, got 0")
+    return _check_flow(name, value, zero_allowed=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,9 +80,7 @@ class FlowSchedule:
     @classmethod
     def constant(cls, flow_m3_s: float, infuse_s: float, relax_s: float = 0.0) -> FlowSchedule:
         """Infuse at a constant rate for ``infuse_s``, then stop for ``relax_s``."""
-        flow = check_flow("flow rate Q", flow_m3_s)
-        if flow == 0.0:
-            raise ParameterError("flow rate Q [m^3/s] must be positive for an infusion, got 0")
+        flow = check_infusion_flow("flow rate Q", flow_m3_s)
         program = [(infuse_s, flow, flow)]
         if relax_s:
             program.append((relax_s, 0.0, 0.0))
