@@ -12,17 +12,11 @@ twin with one rig mechanism or one HHC layer changed at a time.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import sys
 import time
 
 from bio2haptic import table3
-from bio2haptic.actuator.parameters import load_baseline_setup
-from bio2haptic.actuator.plant import load_actuator_model
-from bio2haptic.control.hhc import load_hhc_parameters
 from bio2haptic.sine_error import BANDS_HZ, sine_error_parts
-from kernel.validation import ParameterError
 
 SINE = "sinusoid RMSE [N mm]"
 FREQUENCY_HZ, SETTLE_S = 0.5, 2.0  # table3.references: 0.5 Hz; one period of start-up
@@ -43,20 +37,8 @@ def row(label: str, run) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--actuator", default="mrf_knob_calibrated")
-    parser.add_argument("--hhc", default="hhc_table2_zero_rate")
-    parser.add_argument("--seed", type=int, default=7)
-    args = parser.parse_args()
     started = time.perf_counter()
-    try:
-        plant = load_actuator_model(args.actuator)
-        setup = load_baseline_setup(args.actuator)
-        hhc = load_hhc_parameters(args.hhc).values
-    except (ParameterError, OSError) as error:
-        print(f"sinusoid_error: error: {error}", file=sys.stderr)
-        raise SystemExit(2)
-    options = {"seed": args.seed, **table3.baseline_options(setup)}
+    args, plant, hhc, options = table3.study_from_command_line(__doc__.splitlines()[0], "sinusoid_error")
     result = table3.evaluate(plant, hhc, **options)
     print(f"Sinusoid error parts on {args.actuator}, HHC {args.hhc}, seed {args.seed} (RMS parts in N mm; "
           f"steady² = offset² + ampl.² + lag² + resid.²; RMSE² = {SETTLE_S / 10:.1f}·start-up² + "

@@ -12,18 +12,12 @@ is a new run of the whole table (the reference changes). Every row prints the th
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import sys
 import time
 
 import numpy as np
 
 from bio2haptic import table3, table3_profile
-from bio2haptic.actuator.parameters import load_baseline_setup
-from bio2haptic.actuator.plant import load_actuator_model
-from bio2haptic.control.hhc import load_hhc_parameters
-from kernel.validation import ParameterError
 
 EVENT, HOLD = "biomechanics event-window RMSE [N mm]", "biomechanics hold RMSE [N mm]"
 WINDOWS_S = [(before, length) for before in (0.0, 0.025, 0.05, 0.1) for length in (0.05, 0.1, 0.15, 0.2, 0.3)
@@ -51,20 +45,8 @@ def line(label: str, cells: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--actuator", default="mrf_knob_calibrated")
-    parser.add_argument("--hhc", default="hhc_table2_zero_rate")
-    parser.add_argument("--seed", type=int, default=7)
-    args = parser.parse_args()
     started = time.perf_counter()
-    try:
-        plant = load_actuator_model(args.actuator)
-        setup = load_baseline_setup(args.actuator)
-        hhc = load_hhc_parameters(args.hhc).values
-    except (ParameterError, OSError) as error:
-        print(f"table3_readings: error: {error}", file=sys.stderr)
-        raise SystemExit(2)
-    options = {"seed": args.seed, **table3.baseline_options(setup)}
+    args, plant, hhc, options = table3.study_from_command_line(__doc__.splitlines()[0], "table3_readings")
     default = table3_profile.DEFAULT
     result = table3.evaluate(plant, hhc, **options)
     refs = table3.references(plant.dt_s)

@@ -18,17 +18,22 @@ every sinusoid and biomechanics cell (17) are held out and predicted with nothin
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import sys
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from kernel.validation import ParameterError
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
 
 from . import metrics, table3_profile
-from .actuator.plant import ActuatorModel
+from .actuator.parameters import load_baseline_setup
+from .actuator.plant import ActuatorModel, load_actuator_model
 from .control.registry import FF_PI_READINGS, check_ff_pi_reading  # noqa: F401  (the names: the benchmarks' choices)
-from .control.hhc import HHCParameters
+from .control.hhc import HHCParameters, load_hhc_parameters
 from .identify import identify_tables, model_sweeps
 from .loop import ClosedLoop, make_controller
 from .progress import Progress
@@ -161,6 +166,37 @@ def baseline_options(setup: dict, tuning: str = "simc", ff_pi: str | None = None
         factors = {name: value for name, value in factors.items() if name != "ffpi"}
     return {"tuning": tuning, "closed_loop_factors": factors, "ff_pi": ff_pi,
             "slew_anti_windup": slew_anti_windup or setup.get("slew_anti_windup", False)}
+
+
+class Study(NamedTuple):
+    """What a Table III study script runs: its arguments, the twin, the HHC's parameters and
+    :func:`evaluate`'s options (the seed and the baselines as the set's ``[baselines]`` says)."""
+
+    args: argparse.Namespace
+    plant: ActuatorModel
+    hhc: HHCParameters
+    options: dict
+
+
+def study_from_command_line(description: str, program: str, argv: list[str] | None = None) -> Study:
+    """Parse ``--actuator`` (default the calibrated twin), ``--hhc`` and ``--seed`` and load them.
+
+    A parameter set that is missing or bad ends the script with one line on stderr
+    (``program: error: ...``) and exit code 2.
+    """
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--actuator", default="mrf_knob_calibrated")
+    parser.add_argument("--hhc", default="hhc_table2_zero_rate")
+    parser.add_argument("--seed", type=int, default=7)
+    args = parser.parse_args(argv)
+    try:
+        plant = load_actuator_model(args.actuator)
+        setup = load_baseline_setup(args.actuator)
+        hhc = load_hhc_parameters(args.hhc).values
+    except (ParameterError, OSError) as error:
+        print(f"{program}: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return Study(args, plant, hhc, {"seed": args.seed, **baseline_options(setup)})
 
 
 def evaluate(plant: ActuatorModel, parameters: HHCParameters, *, seed: int = 7, tuning: str = "simc",

@@ -71,3 +71,26 @@ def test_closed_loop_factors_set_each_baselines_simc_time_in_multiples_of_theta(
     assert gains["pid"] == simc_gains("pid", model, closed_loop_time_s=2.0 * theta)
     assert gains["ffpi"] == simc_gains("ffpi", model)  # no factor: SIMC's tau_c = theta
     assert gains["pid"].proportional_per_Nmm < simc_gains("pid", model).proportional_per_Nmm
+
+
+def test_study_scripts_get_the_twin_and_the_baselines_options_from_one_command_line():
+    from bio2haptic.actuator.parameters import load_baseline_setup
+    from bio2haptic.control.hhc import load_hhc_parameters
+
+    args, plant, hhc, options = table3.study_from_command_line("a study", "study", ["--seed", "3"])
+    assert (args.actuator, args.hhc, args.seed) == ("mrf_knob_calibrated", "hhc_table2_zero_rate", 3)
+    assert "driveline_mode" in plant.mechanisms  # the calibrated twin
+    assert hhc == load_hhc_parameters("hhc_table2_zero_rate").values
+    assert options == {"seed": 3, **table3.baseline_options(load_baseline_setup("mrf_knob_calibrated"))}
+
+
+@pytest.mark.parametrize("arguments, words", [
+    (["--actuator", "nosuch"], "study: error: unknown actuator parameter set 'nosuch'"),
+    (["--hhc", "nosuch"], "study: error: unknown controller parameter set 'nosuch'"),
+])
+def test_a_study_script_with_a_bad_set_ends_with_one_line_and_exit_2(capsys, arguments, words):
+    with pytest.raises(SystemExit) as stopped:
+        table3.study_from_command_line("a study", "study", arguments)
+    assert stopped.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.startswith(words) and len(captured.err.strip().splitlines()) == 1
