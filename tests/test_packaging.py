@@ -1,4 +1,4 @@
-"""What the wheel ships: every package directory listed, the case library mapped, found or missing."""
+"""What the wheel ships: every package directory listed, the case library mapped, found or missing; what the source distribution adds."""
 
 import subprocess
 import sys
@@ -36,6 +36,25 @@ def test_the_wheel_maps_the_top_level_cases_folder_onto_the_library_package():
     assert setuptools["package-data"][cases.LIBRARY_PACKAGE] == ["*.toml"]
     assert cases.SOURCE_DIR == ROOT / "cases"
     assert len(list(cases.SOURCE_DIR.glob("*.toml"))) >= 10
+
+
+def test_the_source_distribution_carries_every_path_of_the_readmes_layout():
+    """The packages, the README and the licence go in by pyproject.toml; MANIFEST.in adds the rest."""
+    import re
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    layout = readme.split("## Layout", 1)[1]
+    paths = {path.rstrip("/") for path in re.findall(r"^\| `([^`]+)` \|", layout, flags=re.MULTILINE)}
+    by_pyproject = ({name.split(".")[0] for name in PYPROJECT["tool"]["setuptools"]["packages"]}
+                    | set(PYPROJECT["tool"]["setuptools"]["package-dir"].values())
+                    | {PYPROJECT["project"]["readme"], *PYPROJECT["project"]["license-files"]})
+    manifest = set()
+    for line in (ROOT / "MANIFEST.in").read_text(encoding="utf-8").splitlines():
+        command, *arguments = line.split("#", 1)[0].split() or [""]
+        if command in ("graft", "include"):
+            manifest.update(arguments)
+    assert len(paths) >= 10 and all((ROOT / path).exists() for path in paths | manifest)
+    assert paths - by_pyproject <= manifest, sorted(paths - by_pyproject - manifest)
 
 
 def test_a_checkout_reads_its_own_cases_folder(tmp_path, monkeypatch):
