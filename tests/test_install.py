@@ -197,6 +197,16 @@ def test_every_readme_command_runs_as_written_from_an_empty_folder(installed):
             rig.stdout.close()
     assert not failures, "\n".join(failures)
     assert rig is not None and rig.returncode in (0, 130)
+    # the example infusion recording shows what example-data says it carries: the diagnosis names
+    # the creep, and its 95 % intervals hold the values the recording was made with
+    from bio2haptic.example_data import INFUSION_CREEP
+
+    diagnosis = json.loads((folder / "report.json").read_text())
+    assert diagnosis["verdict"] == "tissue_viscoelasticity"
+    improved = diagnosis["standard_errors"]["improved"]["params"]
+    for name, value in INFUSION_CREEP.items():
+        low, high = improved[name]["interval_95"]
+        assert low <= value <= high, (name, value, low, high)
 
 
 def _serve_and_stop(line: str, folder: Path, environment: dict) -> list[str]:
