@@ -140,3 +140,12 @@ def test_a_backflow_candidate_reaches_its_truth_from_a_refit_that_absorbed_it(wh
     assert fit.rmse_fit < 15.0 and fit.rmse_holdout < 15.0  # noise 10 Pa plus the coarse grid
     assert fit.values["backflow_opening_Pa"] == pytest.approx(1000.0, rel=0.3)
     assert fit.values["backflow_conductance_m3_Pa_s"] == pytest.approx(1e-13, rel=0.5)
+
+
+def test_a_term_the_refit_switched_off_has_moved_far():
+    """A vanishing parameter at 0 (a needle's cutting force) is as far as a parameter can move, not a division by 0."""
+    from bio2haptic.diagnose.engine import _moved_far
+    subject = subject_for("needle")
+    values = {item.name: subject.initial(item.name) for item in subject.free_nominal}
+    assert not _moved_far(subject, values)
+    assert _moved_far(subject, dict(values, cutting_force_N=0.0))

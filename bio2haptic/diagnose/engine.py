@@ -227,7 +227,7 @@ def _moved_far(subject, values: dict) -> bool:
     for item in subject.free_nominal:
         if item.log and item.name in values:
             ratio = values[item.name] / subject.initial(item.name)
-            if max(ratio, 1.0 / ratio) > FAR_FACTOR:
+            if ratio <= 0.0 or max(ratio, 1.0 / ratio) > FAR_FACTOR:  # 0: a term the refit switched off
                 return True
     return False
 
