@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from bio2haptic.diagnose.needle_events import EVENT_DROP_DEPTH_M, JUMP_NOISE, event_options, force_drops, force_jumps
+from bio2haptic.diagnose.locate import one_sample_steps
+from bio2haptic.diagnose.needle_events import EVENT_DROP_DEPTH_M, JUMP_NOISE, event_options, force_drops
 from bio2haptic.diagnose.subjects import membrane_forces_N
 
 
@@ -44,7 +45,7 @@ def _step_up_insertion(noise_N=0.002):
 
 def test_a_step_up_is_a_puncture_candidate():
     t, z, force = _step_up_insertion()
-    jumps = force_jumps(force)
+    jumps = one_sample_steps(force)
     step = int(np.flatnonzero(z < 10e-3)[-1])
     assert int(np.argmax(jumps)) == step
     assert jumps[step] == pytest.approx(force[step + 1] - force[step], abs=0.02)
@@ -59,7 +60,7 @@ def test_a_smooth_contact_has_no_step_up():
     t, z, force = _step_up_insertion()
     smooth = np.where(z < 10e-3, force, force[np.flatnonzero(z < 10e-3)[-1]])  # no puncture at all
     noise = 0.002
-    assert force_jumps(smooth).max() < JUMP_NOISE * noise
+    assert one_sample_steps(smooth).max() < JUMP_NOISE * noise
 
 
 def test_the_membrane_scan_is_sized_to_the_recording():

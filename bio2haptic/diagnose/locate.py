@@ -34,6 +34,18 @@ def noise_model(residual: np.ndarray) -> tuple[float, float]:
     return float(sigma), float(np.clip(rho, 0.0, 0.99))
 
 
+def one_sample_steps(series: np.ndarray, neighbours: int = 3) -> np.ndarray:
+    """Per sample k: how much more the series changes to sample k+1 than the median change of
+    ``neighbours`` samples each side (signed; 0 at the last sample): a step within one sample."""
+    change = np.diff(series)
+    steps = np.zeros(series.size)
+    if change.size < 2 * neighbours + 1:
+        return steps
+    windows = np.lib.stride_tricks.sliding_window_view(np.pad(change, neighbours, mode="edge"), 2 * neighbours + 1)
+    steps[:-1] = change - np.median(np.delete(windows, neighbours, axis=1), axis=1)
+    return steps
+
+
 def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, rho: float | None = None,
                      window: int = 25) -> list[Window]:
     """Time windows where the residual stands out of its noise, largest share first."""

@@ -9,6 +9,8 @@ from scipy.optimize import nnls
 
 from tissue_models.needle import stick_times
 
+from .locate import one_sample_steps
+
 HOLD_TIME_STEP = 0.02  # while the needle is still, one simulated sample per 2 % of the time it has been still
 EVENT_DROP_DEPTH_M = 0.5e-3  # a puncture is looked for as a force drop within this much further travel
 EVENT_CANDIDATES = 3  # force drops tried as the puncture, plus "no puncture"
@@ -102,32 +104,15 @@ def contact_fit(z_m, v_m_s, force_N, z_puncture_m):
     return None if best is None else best[1:]
 
 
-def force_jumps(force_N: np.ndarray) -> np.ndarray:
-    """Per sample k: how much more the force rises to the next sample than around it (0 at the ends).
-
-    A puncture where the cutting force exceeds the rupture force is a step up, not a drop
-    (Okamura et al. 2004's model with F_cut > F_rupture): the step is one sample's rise far
-    above the rises of the samples next to it.
-    """
-    rise = np.diff(force_N)
-    jumps = np.zeros(force_N.size)
-    if rise.size < 2 * JUMP_NEIGHBOURS + 1:
-        return jumps
-    windows = np.lib.stride_tricks.sliding_window_view(np.pad(rise, JUMP_NEIGHBOURS, mode="edge"),
-                                                       2 * JUMP_NEIGHBOURS + 1)
-    around = np.median(np.delete(windows, JUMP_NEIGHBOURS, axis=1), axis=1)
-    jumps[:-1] = rise - around
-    return jumps
-
-
 def _punctures(zi, fi):
     """The level before contact, the noise and the candidate punctures (indices) of the advancing samples:
-    the largest force drops, then the largest steps up."""
+    the largest force drops, then the largest steps up (a cutting force above the rupture force, as
+    Okamura et al. 2004's model gives when F_cut > F_rupture)."""
     level = float(np.median(fi[: max(3, zi.size // 50)]))
     noise = 1.4826 * float(np.median(np.abs(np.diff(fi) - np.median(np.diff(fi))))) / np.sqrt(2.0) or 1e-6
     punctures = []
     for score, least, most in ((force_drops(zi, fi), 3.0, EVENT_CANDIDATES),
-                               (force_jumps(fi), JUMP_NOISE, EVENT_CANDIDATES + JUMP_CANDIDATES)):
+                               (one_sample_steps(fi, JUMP_NEIGHBOURS), JUMP_NOISE, EVENT_CANDIDATES + JUMP_CANDIDATES)):
         for k in np.argsort(-score):
             if score[k] < least * noise or len(punctures) >= most:
                 break
