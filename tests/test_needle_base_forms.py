@@ -43,6 +43,13 @@ def test_the_limits_run_alike_on_every_engine_and_are_the_okamura_forms():
     before, after = python.friction_N[first - 1], python.friction_N[first]
     assert before > 0.0 and after < 0.0 and abs(after + before) <= 0.02 * before
     assert python.tip_N[first - 1] > 0.01 and python.tip_N[first] <= 1e-4 * python.tip_N[first - 1]
+    # Okamura's tip after a rupture: the cutting force at the rupture's own sample, not a sample
+    # of friction alone (which left a one-sample dip of the whole cutting force in a refit's residual)
+    ruptured = int(np.flatnonzero(python.phase == "puncture")[0])
+    cutting = [layer.cutting_force_N for layer in tissue.layers if layer.top_m <= MOTION.z_m[ruptured]][-1]
+    assert python.contact_N[ruptured] == 0.0 and cutting > 0.0
+    assert python.tip_N[ruptured] >= (1.0 - 1e-6) * cutting
+    assert python.tip_N[ruptured] == compiled.tip_N[ruptured]
 
 
 def test_contact_fit_recovers_a_kelvin_voigt_contact_and_its_onset():

@@ -482,9 +482,12 @@ def needle_step(state, kinematics, p: NeedleParameters, ops):
 
     # Tip: rebuilds towards the cutting force of the layer at the tip while advancing,
     # unloads while retracting; reset by a rupture; frozen while pressing a membrane.
+    # A rupture's sample starts the rebuild over its own step (as if the membrane gave way
+    # at the step's start): an engagement far shorter than a step is Okamura's cutting force
+    # at once, not a sample without any tip force.
     tip_moved = ops.where(moving_in, cutting + (tip - cutting) * engagement, tip * engagement)
     tip_new = ops.where(ops.any_of(stuck, still_in_contact), tip, tip_moved)
-    tip_new = ops.where(rupture, 0.0, ops.where(inside, tip_new, 0.0))
+    tip_new = ops.where(rupture, cutting * (1.0 - engagement), ops.where(inside, tip_new, 0.0))
 
     # Shaft friction: Dahl transition towards the slip level; held (and relaxing) when still.
     target = ops.where(inside, slip_target, 0.0)
