@@ -149,3 +149,42 @@ def test_a_term_the_refit_switched_off_has_moved_far():
     values = {item.name: subject.initial(item.name) for item in subject.free_nominal}
     assert not _moved_far(subject, values)
     assert _moved_far(subject, dict(values, cutting_force_N=0.0))
+
+
+def test_a_decisive_win_is_ahead_of_every_other_physics():
+    """Under the 10 % held-out gain but with far more evidence than any null gave: named only if no
+    other physics explains the same held-out data nearly as well."""
+    from bio2haptic.diagnose.engine import DECISIVE_NATS, _clear_win, _judged
+    subject = subject_for("needle")
+    noise = np.random.default_rng(5).normal(0.0, 1.0, 4000)
+    misfit = 0.47 * np.sin(2 * np.pi * 4 * np.linspace(0.0, 1.0, noise.size))  # 5 % of the held-out RMSE
+    reference = dataclasses.replace(_held_out(noise + misfit), rmse_fit=1.0)
+
+    def fitted(mechanism, residual, rmse_fit=0.99):
+        return dataclasses.replace(_held_out(residual), mechanisms=frozenset({mechanism}), rmse_fit=rmse_fit)
+
+    drift = fitted("sensor_drift", noise)
+    evidence, win = _clear_win(reference, drift, (1.0, 0.0))
+    assert not win and evidence > DECISIVE_NATS  # no clear win, but decisive evidence
+    for rival, named in ((fitted("tissue_relaxation", noise + 0.9 * misfit), True),  # explains a fifth
+                         (fitted("tissue_relaxation", noise + 0.1 * misfit), False)):  # explains as much
+        judged = {c.model.mechanisms: c.accepted for c in _judged(subject, reference, [drift, rival],
+                                                                 (1.0, 0.0), None)}
+        assert judged[frozenset({"sensor_drift"})] is named
+        assert judged[frozenset({"tissue_relaxation"})] is False
+    worse_fit = fitted("sensor_drift", noise, rmse_fit=1.01)  # nests the reference and fits it worse
+    assert not _judged(subject, reference, [worse_fit], (1.0, 0.0), None)[0].accepted
+
+
+def test_the_infusion_has_no_decisive_wins():
+    """An independent infusion null (9003) gave line compliance 178 nats ahead of every other physics."""
+    from bio2haptic.diagnose.engine import _judged
+    noise = np.random.default_rng(6).normal(0.0, 1.0, 4000)
+    misfit = 0.47 * np.sin(2 * np.pi * 4 * np.linspace(0.0, 1.0, noise.size))
+    reference = dataclasses.replace(_held_out(noise + misfit), rmse_fit=1.0)
+    compliance = dataclasses.replace(_held_out(noise), mechanisms=frozenset({"line_compliance"}), rmse_fit=0.99)
+    (judged,) = _judged(subject_for("infusion"), reference, [compliance], (1.0, 0.0), None)
+    assert not judged.accepted
+    (judged,) = _judged(subject_for("needle"), reference, [dataclasses.replace(
+        compliance, mechanisms=frozenset({"sensor_drift"}))], (1.0, 0.0), None)
+    assert judged.accepted

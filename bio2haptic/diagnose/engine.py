@@ -20,7 +20,9 @@
    :data:`MIN_IMPROVEMENT` (or, for a local effect, the squared error inside the held-out
    residual's mismatch windows by :data:`MIN_LOCAL_GAIN`), and it fits the fitted data no
    worse than the nominal model it nests (a worse fit failed; its held-out gain is not the
-   mechanism's). The best winners are fitted
+   mechanism's). It is also accepted on evidence alone when that is decisive: at least
+   :data:`DECISIVE_NATS`, no worse a fit, and ahead of every other physics by the evidence
+   threshold (:func:`_judged`). The best winners are fitted
    further before they are compared, and a family's further form must beat the first
    forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
    best single mechanism, every other mechanism is added to it (forward selection); the
@@ -57,6 +59,10 @@ from .uncertainty import diagnosis_uncertainty
 EVIDENCE_NATS = 12.0  # about a 1e-5 chance under the null for one candidate; several are tried
 MIN_IMPROVEMENT = 0.1  # a clear win: at least 10 % lower held-out RMSE ...
 MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out mismatch windows
+# The most evidence any null of the own blind benchmark gave its best candidate (52 nulls of four
+# kinds, docs/diagnosis.md "Every null of the own blind benchmark"), and twice it for a decisive win
+NULL_EVIDENCE_NATS = 33.7
+DECISIVE_NATS = 2.0 * NULL_EVIDENCE_NATS
 MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
@@ -151,6 +157,29 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
         inside = np.sum(reference.holdout_residual[local] ** 2)
         better = better or np.sum(candidate.holdout_residual[local] ** 2) <= (1.0 - MIN_LOCAL_GAIN) * inside
     return evidence, bool(evidence > EVIDENCE_NATS and better)
+
+
+def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candidate]:
+    """Each fitted candidate with its evidence and whether it wins: a clear win, or a decisive one.
+
+    A decisive win has :data:`DECISIVE_NATS` of evidence, twice the most that any null of the
+    own blind benchmark gave its best candidate, fits the fitted data no worse, and leads
+    every candidate of another physics by :data:`EVIDENCE_NATS`: a held-out gain that several
+    physics reproduce alike is the nominal model's misfit, not one mechanism's. It names an
+    effect that the nominal refit absorbed in part, which the 10 % held-out gain misses when
+    the noise dominates the held-out RMSE. Only for subjects with ``decisive_wins``.
+    """
+    judged = [(model, *_clear_win(reference, model, noise, local)) for model in fitted]
+    out = []
+    for model, evidence, win in judged:
+        family = named(subject, model.mechanisms - reference.mechanisms)
+        rivals = [other for candidate, other, _ in judged
+                  if named(subject, candidate.mechanisms - reference.mechanisms) != family]
+        decisive = (getattr(subject, "decisive_wins", False) and evidence >= DECISIVE_NATS
+                    and model.rmse_fit <= reference.rmse_fit
+                    and all(evidence - other >= EVIDENCE_NATS for other in rivals))
+        out.append(Candidate(model, evidence, bool(win or decisive)))
+    return out
 
 
 def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
@@ -326,12 +355,12 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
-        candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
+        candidates = _judged(subject, baseline, fitted, noise, local)
         accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if accepted and not polished and getattr(subject, "polish_winners", False):  # contenders.py
             fitted = polish(problem, fitted, accepted, budget, say)
             noise, polished = _noise([baseline, *fitted]), True
-            candidates = [Candidate(model, *_clear_win(baseline, model, noise, local)) for model in fitted]
+            candidates = _judged(subject, baseline, fitted, noise, local)
             accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if not accepted:
             break

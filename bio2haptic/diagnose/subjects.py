@@ -68,6 +68,10 @@ class Subject:
     """What every subject reads off its kind's declared mechanisms (:mod:`bio2haptic.kinds`)."""
 
     kind = ""
+    # Whether a candidate may win on decisive evidence alone (engine._judged). Measured on every
+    # null of both benchmarks for the needle, the knob and the damper; not for the infusion, where
+    # an independent null's line compliance won it (docs/diagnosis.md, "Decisive evidence").
+    decisive_wins = True
 
     @property
     def catalogue(self):
@@ -148,6 +152,7 @@ class InfusionSubject(Subject):
     """
 
     kind = "infusion"  # base formulation: linear Darcy, rigid cavity
+    decisive_wins = False  # independent null 9003: line compliance 178 nats, ahead of every other physics
     # The geometry is fitted too: the cavity radius sets the wall's compliance and the flow
     # resistance, ν the wall's compliance against the tissue's storage (G against H).
     free_nominal = (Free("permeability_m2", 1e-20, 1e-15), Free("youngs_modulus_Pa", 100.0, 1e5),
