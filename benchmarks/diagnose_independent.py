@@ -31,12 +31,13 @@ from dask.distributed import Client, LocalCluster, as_completed
 import independent_infusion
 import independent_needle
 from bio2haptic import atomic
+from bio2haptic.benchmarks.blind import LOCAL
 from bio2haptic.diagnose.engine import diagnose
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import subject_for
 
 GOALS = {"top1_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou": ">= 0.5",
-         "median_holdout_ratio": "<= 0.7"}
+         "median_iou_local": ">= 0.5", "median_holdout_ratio": "<= 0.7"}
 
 
 def _iou(window, diagnosis) -> float | None:
@@ -93,7 +94,10 @@ def scores(frame: pd.DataFrame) -> dict:
             "nulls_answered_none": int((nulls.verdict == "none").sum()),
             "effects_answered_none": int((effects.verdict == "none").sum()),
             "pairs_right": int(pairs.correct.sum()), "pair_cases": len(pairs),
-            "median_iou": effects.iou.median(), "median_holdout_ratio": effects.holdout_ratio.median(),
+            "median_iou": effects.iou.median(),
+            # as the own blind benchmark scores it: the effects confined to a window
+            "median_iou_local": effects[effects.answer.isin(LOCAL)].iou.median(),
+            "median_holdout_ratio": effects.holdout_ratio.median(),
             "median_seconds": frame.seconds.median()}
 
 

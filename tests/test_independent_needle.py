@@ -150,3 +150,18 @@ def test_the_held_out_run_is_the_same_tissue_under_another_program():
     assert first(v_held, held.z_m.to_numpy()) == pytest.approx(2.5 * speed, rel=1e-3)
     still = lambda x: int(np.sum(np.abs(np.gradient(x.z_m, x.t_s)) <= generator.STICK_BAND_M_S))  # noqa: E731
     assert still(held) < still(table)  # a shorter hold
+
+
+def test_the_scores_localise_only_the_effects_confined_to_a_window(monkeypatch):
+    """median_iou over every effect, median_iou_local over the membranes alone (as the own blind benchmark)."""
+    monkeypatch.syspath_prepend(str(PATH.parent))
+    import pandas as pd
+    from diagnose_independent import scores
+    frame = pd.DataFrame({"answer": ["none", "extra_membrane", "extra_membrane", "sensor_drift", "sensor_drift"],
+                          "verdict": ["none", "extra_membrane", "unexplained", "sensor_drift", "none"],
+                          "correct": [True, True, False, True, False], "snr": [float("nan"), 4.0, 2.0, 4.0, 8.0],
+                          "iou": [None, 0.8, 0.6, 0.02, 0.0], "holdout_ratio": [1.0, 0.6, 1.0, 0.8, 1.0],
+                          "seconds": [1.0] * 5})
+    result = scores(frame)
+    assert result["median_iou_local"] == pytest.approx(0.7)
+    assert result["median_iou"] == pytest.approx(0.31)
