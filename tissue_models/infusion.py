@@ -406,15 +406,17 @@ class InfusionModel:
                 start, grid.tolist(), {"reltol": rtol, "abstol": atol_Pa, "max_num_steps": 100000},
             )
             try:
-                trajectory = ca.horzcat(state, integrator(x0=state)["xf"])
+                ends = integrator(x0=state)["xf"]
             except RuntimeError as error:
                 raise RuntimeError(f"infusion solver failed between t = {start:g} s and {end:g} s: {error}") from None
-            columns = np.concatenate([np.zeros(at_start.size, int), 1 + np.arange(later.size)])
-            rows = np.concatenate([at_start, later])
-            summary[rows] = ca.mtimes(functionals, trajectory).full().T[columns]
+            # The piece's start and its output times apart: joining them into one matrix first
+            # cost more than the product (13 ms of a 6000-sample solve's 43 ms)
+            summary[at_start] = ca.mtimes(functionals, state).full().T
+            summary[later] = ca.mtimes(functionals, ends).full().T[: later.size]
             if field_Pa is not None:
-                field_Pa[rows, :n] = trajectory[:n, :].full().T[columns]
-            state = trajectory[:, -1]
+                field_Pa[at_start, :n] = state[:n].full().T
+                field_Pa[later, :n] = ends[:n, :].full().T[: later.size]
+            state = ends[:, -1]
             steps += int(integrator.stats().get("nsteps", 0))
         tip, tissue, drained_volume, backflow_volume, line, creep_volume = summary.T
         H = self.parameters.aggregate_modulus_Pa
