@@ -55,8 +55,11 @@ def chromium():
 
     options = webdriver.ChromeOptions()
     options.binary_location = CHROMIUM
+    # Without the back-forward cache: Chromium 156 keeps a page it navigates away from frozen in
+    # it, websocket open, so the console sees a silent page (stopped by the heartbeat after 3 s)
+    # where the tests mean a page that went away (its session dropped, stopped at once)
     for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                     "--window-size=1200,1200"):
+                     "--window-size=1200,1200", "--disable-features=BackForwardCache"):
         options.add_argument(argument)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     driver.set_script_timeout(120)  # walking the page's shadow roots is slow on a loaded machine
