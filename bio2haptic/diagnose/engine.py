@@ -169,15 +169,13 @@ def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candi
     effect that the nominal refit absorbed in part, which the 10 % held-out gain misses when
     the noise dominates the held-out RMSE. Only for subjects with ``decisive_wins``.
     """
-    judged = [(model, *_clear_win(reference, model, noise, local)) for model in fitted]
+    judged = [(model, named(subject, model.mechanisms - reference.mechanisms),
+               *_clear_win(reference, model, noise, local)) for model in fitted]
     out = []
-    for model, evidence, win in judged:
-        family = named(subject, model.mechanisms - reference.mechanisms)
-        rivals = [other for candidate, other, _ in judged
-                  if named(subject, candidate.mechanisms - reference.mechanisms) != family]
+    for model, family, evidence, win in judged:
         decisive = (getattr(subject, "decisive_wins", False) and evidence >= DECISIVE_NATS
                     and model.rmse_fit <= reference.rmse_fit
-                    and all(evidence - other >= EVIDENCE_NATS for other in rivals))
+                    and all(evidence - other >= EVIDENCE_NATS for _, rival, other, _ in judged if rival != family))
         out.append(Candidate(model, evidence, bool(win or decisive)))
     return out
 

@@ -248,6 +248,8 @@ def membrane_forces_N(force_N: np.ndarray) -> np.ndarray:
     top = max(high, 0.5 * float(np.nanmax(force_N) - np.nanmin(force_N)))
     step = (high / low) ** (1.0 / 5.0)
     return np.geomspace(low, top, int(round(np.log(top / low) / np.log(step))) + 1)
+
+
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
 
 # Bounds of the needle's nominal refit: physical ranges spanning the tissues a needle recording
