@@ -53,7 +53,9 @@ def test_force_in_millinewtons_is_a_nominal_misfit_with_the_unit_named(tmp_path,
     printed = capsys.readouterr().out
     result = json.loads(report.read_text())
     assert result["verdict"] == "nominal_misfit"
-    assert result["candidates"] == [] and result["improved"] is None
+    # the mechanisms are tried, but none is named: none makes the model capture a recording in mN
+    assert result["candidates"] and not any(c["accepted"] for c in result["candidates"])
+    assert result["improved"] is None
     reasons = " ".join(result["misfit"]["reasons"])
     assert "at the upper end of its physical range" in reasons and "mN rather than N" in reasons
     assert result["misfit"]["suggestion"]

@@ -28,7 +28,9 @@
    best single mechanism, every other mechanism is added to it (forward selection); the
    pair must win over the single by the same rule, and its second mechanism must remove at
    least :data:`MIN_SECOND_SHARE` of the held-out squared error the first one removed.
-5. **Verdict**: the accepted mechanism(s); ``none`` when the refitted nominal model
+5. **Verdict**: the accepted mechanism(s) (where the refitted nominal model fails the
+   fit-quality gate, :mod:`.quality`, only a mechanism with which the model passes it, else
+   ``nominal_misfit``); ``none`` when the refitted nominal model
    leaves no significant mismatch; ``unexplained`` when significant mismatch remains
    that no mechanism of the library removes: windows above the noise with a held-out
    RMSE more than :data:`MIN_IMPROVEMENT` above the residual's robust noise level, or a
@@ -157,6 +159,15 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
         inside = np.sum(reference.holdout_residual[local] ** 2)
         better = better or np.sum(candidate.holdout_residual[local] ** 2) <= (1.0 - MIN_LOCAL_GAIN) * inside
     return evidence, bool(evidence > EVIDENCE_NATS and better)
+
+
+def _captured(subject, problem: Problem, candidates: list[Candidate], misfit: list) -> list[Candidate]:
+    """Where the nominal refit failed the fit-quality gate (``misfit``), a candidate wins only if the
+    model with it passes the gate: a mechanism that does not make the model capture the recording
+    is not named on it."""
+    if not misfit:
+        return candidates
+    return [c._replace(accepted=c.accepted and not fit_quality(subject, problem, c.model)[1]) for c in candidates]
 
 
 def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candidate]:
@@ -332,17 +343,20 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     mismatch = _windows(problem, baseline, phase, regimes)
     quality, misfit, suggestion = fit_quality(subject, problem, baseline)
     if misfit:
-        say("the refitted nominal model does not capture the recording: no mechanism is tried")
+        say("the refitted nominal model does not capture the recording: a mechanism is named only if the "
+            "model with it does")
     # Candidates start from the refitted values; if the refit went far from the parameter
-    # set (it may be bending the nominal model to mimic the missing physics), they also
-    # start from the parameter set's own values.
+    # set (it may be bending the nominal model to mimic the missing physics), or missed the
+    # recording's structure (a long relaxing hold may outweigh the insertion and push the
+    # puncture away), they also start from the parameter set's own values: there the
+    # events are scanned again with the mechanism on.
     starts = [baseline.values]
-    if getattr(subject, "far_start", True) and _moved_far(subject, baseline.values):
+    if misfit or (getattr(subject, "far_start", True) and _moved_far(subject, baseline.values)):
         starts.append({})
     fitted = []
     budget = getattr(subject, "candidate_evaluations", CANDIDATE_EVALUATIONS)
     for mechanism in subject.library:
-        if mechanism in nominal or misfit:
+        if mechanism in nominal:
             continue
         say(f"trying {mechanism}")
         fits = [problem.fit(nominal | {mechanism}, start, budget, hold=True) for start in starts]
@@ -353,12 +367,12 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
-        candidates = _judged(subject, baseline, fitted, noise, local)
+        candidates = _captured(subject, problem, _judged(subject, baseline, fitted, noise, local), misfit)
         accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if accepted and not polished and getattr(subject, "polish_winners", False):  # contenders.py
             fitted = polish(problem, fitted, accepted, budget, say)
             noise, polished = _noise([baseline, *fitted]), True
-            candidates = _judged(subject, baseline, fitted, noise, local)
+            candidates = _captured(subject, problem, _judged(subject, baseline, fitted, noise, local), misfit)
             accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
         if not accepted:
             break
@@ -400,6 +414,13 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     line = _periodic(problem, baseline)
     if line is not None:
         mismatch.append(line)
+    warnings = [*recording.warnings, *at_bounds(subject, baseline)]
+    if misfit and improved is not None:
+        # the mechanism completes the nominal model: the verdict is the mechanism, and what the
+        # nominal model alone missed is said
+        warnings.append(f"the nominal model alone does not capture the recording: {'; '.join(misfit)}. "
+                        f"With {named(subject, improved.mechanisms - nominal)} it does")
+        misfit, suggestion = [], ""
     if misfit:
         verdict = "nominal_misfit"
     elif improved is not None:
@@ -411,7 +432,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         verdict = "none"
     diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
-                          time.perf_counter() - started, [*recording.warnings, *at_bounds(subject, baseline)],
+                          time.perf_counter() - started, warnings,
                           quality, misfit, suggestion, recording.table,
                           None if problem.holdout is not None else problem.holdout_mask,
                           diagnosis_uncertainty(problem, baseline, improved))
