@@ -224,7 +224,9 @@ class Problem:
         # late scans are tried from the refined fit (Subject.late_scans), then refined if marked so
         late = {key: refine for key, (_, refine) in late_scans(self.subject, self.prepared, {}).items()
                 if set(key) <= names and not set(key) & set(start)}
-        scanned.update({name: refine for key, refine in late.items() for name in key})
+        for key, refine in late.items():  # an early scan's flag stands (a membrane's depth stays unrefined)
+            for name in key:
+                scanned.setdefault(name, refine)
         smooth = [item for item in free if scanned.get(item.name, True)]
         fixed = {name: value for name, value in start.items() if name not in names}
         values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))

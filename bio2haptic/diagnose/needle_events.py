@@ -205,6 +205,11 @@ LEAD_GRID_SAMPLES = (-1.0, -0.5, 0.0, 0.5, 1.0)
 ONSET_SHIFTS_M = (-3e-3, -2e-3, -1e-3, -0.5e-3, -0.25e-3, 0.0, 0.25e-3, 0.5e-3, 1e-3)
 SHARE_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)  # contact_linear_share: purely quadratic to purely linear
 MIN_DEFLECTION_M = 1e-4  # the low end of puncture_depth_m
+# A second membrane's shape about the rupture its fit placed: the dimpling it takes (its surface that much
+# above the rupture point) and its rupture force relative to the fitted one
+MEMBRANE = ("extra_membrane_depth_m", "extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2")
+MEMBRANE_DIMPLINGS_M = (0.3e-3, 0.6e-3, 1e-3, 1.5e-3, 2e-3, 3e-3, 4e-3, 5e-3)
+MEMBRANE_FORCE_FACTORS = (0.5, 0.6, 0.7, 0.85, 1.0, 1.2, 1.4, 2.0)
 
 
 def late_grids(t_s, values: dict) -> dict:
@@ -222,6 +227,9 @@ def late_grids(t_s, values: dict) -> dict:
       the bottom. Not refined.
     - The force channel's lead over the depth, in half samples (a channel that switches a
       sample before the depth moves). Not refined.
+    - A second membrane's dimpling and force with its rupture point held (surface + static
+      dimpling √(F/a2)): its depth is scanned with a 1 mm dimpling, so a membrane that dimples
+      further is placed too deep otherwise. Its force and stiffness are refined afterwards.
     """
     onset, depth = values.get("contact_onset_m"), values.get("puncture_depth_m")
     contact = []
@@ -230,7 +238,15 @@ def late_grids(t_s, values: dict) -> dict:
         contact = [(onset + shift, punctured_at - onset - shift, share) for shift in ONSET_SHIFTS_M
                    for share in SHARE_GRID if punctured_at - onset - shift >= MIN_DEFLECTION_M]
     pairs = [(presliding, engagement) for presliding in TRANSITION_GRID_M for engagement in TRANSITION_GRID_M]
+    membrane = []
+    if all(name in values for name in MEMBRANE) and values[MEMBRANE[2]] > 0.0:
+        surface, force, a2 = (values[name] for name in MEMBRANE)
+        rupture_at = surface + np.sqrt(force / a2)
+        membrane = [(rupture_at - dimpling, factor * force, factor * force / dimpling**2)
+                    for dimpling in MEMBRANE_DIMPLINGS_M for factor in MEMBRANE_FORCE_FACTORS
+                    if rupture_at - dimpling >= MIN_DEFLECTION_M]
     dt = float(np.median(np.diff(t_s)))
-    return {("contact_onset_m", "puncture_depth_m", "contact_linear_share"): (contact, True),
+    return {MEMBRANE: (membrane, True),
+            ("contact_onset_m", "puncture_depth_m", "contact_linear_share"): (contact, True),
             ("presliding_distance_m", "tip_engagement_distance_m"): (pairs, False),
             ("force_lead_s",): ([(k * dt,) for k in LEAD_GRID_SAMPLES], False)}

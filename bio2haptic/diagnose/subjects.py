@@ -39,7 +39,7 @@ from kernel.simulation import SimulationResult
 from kernel.validation import ParameterError, check_increasing
 
 from .fit import EXPLORE_UNITS
-from .needle_events import deflection_at, event_options, event_samples, late_grids, simulation_samples
+from .needle_events import MEMBRANE, deflection_at, event_options, event_samples, late_grids, simulation_samples
 from .recording import Recording
 
 
@@ -234,7 +234,6 @@ class InfusionSubject(Subject):
 
 # -- needle -----------------------------------------------------------------------------
 MEMBRANE_START_DIMPLING_M = 1e-3
-MEMBRANE_PLACEMENT = ("extra_membrane_depth_m", "extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2")
 MEMBRANE_SCAN_N = (0.005, 0.1)  # the extra membrane's rupture forces scanned on a brain-sized recording
 
 
@@ -395,7 +394,7 @@ class NeedleSubject(Subject):
             fitted = [(*option, deep) for option in fitted for deep in (1.0, self._homogeneous)]
             names = (*names, DEEP_LAYERS.name)
         return {names: (events, True, [(fitted, event_samples(z))]),
-                MEMBRANE_PLACEMENT: (placed, False),
+                MEMBRANE: (placed, False),
                 ("extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2"): (membranes, True)}
 
     def late_scans(self, prepared, values: dict) -> dict:
