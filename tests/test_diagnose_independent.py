@@ -78,3 +78,17 @@ def test_a_phase_the_model_does_not_draw_is_named_as_not_reproduced():
     assert quality["phases"]["retracting"]["recorded_mean"] > 0 > quality["phases"]["retracting"]["model_mean"]
     assert not any("advancing" in reason for reason in reasons), reasons
     assert suggestion
+
+
+def test_a_force_parameter_at_its_top_on_a_recording_of_plausible_forces_is_no_unit_suspicion():
+    """A stiffness at the top of its range is reported, but a 0.3 N recording is no mN written as N."""
+    from bio2haptic.diagnose.engine import Model
+    table = generator.recording(BRAIN_LIKE)
+    subject = subject_for("needle")
+    problem = Problem(subject, check_recording(table, "needle"), None)
+    values = {item.name: subject.initial(item.name) for item in subject.free_nominal}
+    values["maxwell_stiffness_N_m2"] = 1e9  # the top of its range
+    model = Model(subject.base, values, 0.0, table["F_N"].to_numpy(), 0.0, 0.0, np.zeros(3), 0)
+    _, reasons, _ = fit_quality(subject, problem, model)
+    assert any(reason.startswith("maxwell_stiffness_N_m2 = 1e+09 is at the upper end") for reason in reasons), reasons
+    assert not any("unit suspicion" in reason for reason in reasons), reasons

@@ -97,12 +97,17 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
                            f"the refitted model {entry['model_mean']:.3g} (residual RMS {miss:.3g}, "
                            f"{100 * miss / level:.0f} % of the recorded level)")
     units = []
+    # a force parameter at a bound hints at the unit only where the recorded span itself lies outside the
+    # forces the refit's ranges allow (a liver's 1.6 N with its contact damping at the top is no unit error)
+    low_N, high_N = getattr(subject, "force_span", (0.0, np.inf))
+    force_unit_doubt = not low_N <= float(np.ptp(measured[usable])) <= high_N
     for item, end in bound_ends(subject, model):
         value = model.values[item.name]
         reasons.append(f"{item.name} = {value:.4g} is at the {end} end of its physical range "
                        f"[{item.low:.3g}, {item.high:.3g}]")
         if item.name.endswith(FORCE_WORDS):
-            units.append("mN rather than N" if end == "upper" else "kN or another unit rather than N")
+            if force_unit_doubt:
+                units.append("mN rather than N" if end == "upper" else "kN or another unit rather than N")
         elif item.name.endswith("_m"):
             units.append("mm rather than m" if end == "upper" else "another unit than m")
     units += [warning for warning in problem.recording.warnings if "is it in" in warning]

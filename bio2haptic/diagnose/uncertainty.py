@@ -101,7 +101,8 @@ def fitted_items(problem, model, held=()) -> list:
         for name in key if isinstance(key, tuple) else (key,):
             refined[name] = refine
     for key, (_, refine) in late_scans(problem.subject, problem.prepared, {}).items():
-        refined.update(dict.fromkeys(key, refine))
+        for name in key:  # as in the fit: an early scan's flag stands
+            refined.setdefault(name, refine)
     return [item for item in free_parameters(problem.subject, model.mechanisms)
             if refined.get(item.name, True) and item.name not in held
             and not (getattr(item, "vanish", False) and model.values.get(item.name, 1.0) == 0.0)]
