@@ -26,13 +26,9 @@ def test_a_relaxing_hold_the_nominal_refit_cannot_draw_is_named_tissue_relaxatio
     noisy = force + np.random.default_rng(7).normal(0.0, 0.002, force.size)
     recording = check_recording(pd.DataFrame({"t_s": motion.t_s, "z_m": motion.z_m, "F_N": noisy}), "needle")
 
-    problem = Problem(subject, recording, None)
-    _, reasons, _ = fit_quality(subject, problem, problem.fit(subject.base, {}))
-    assert reasons, "the nominal refit alone should fail the gate on this recording"
-
     d = diagnose(subject, recording)
     assert d.verdict == "tissue_relaxation", [(sorted(c.model.mechanisms), c.evidence_nats) for c in d.candidates]
     assert d.misfit == []
     assert any("nominal model alone does not capture the recording" in warning for warning in d.warnings), d.warnings
-    assert fit_quality(subject, problem, d.improved)[1] == []
+    assert fit_quality(subject, Problem(subject, recording, None), d.improved)[1] == []
     assert d.improved.rmse_holdout < 0.7 * d.baseline.rmse_holdout

@@ -14,11 +14,21 @@ from tissue_models.needle import NeedleModel, NeedleMotion
 def test_the_membrane_grid_keeps_the_rupture_point_and_varies_the_dimpling():
     values = {MEMBRANE[0]: 9e-3, MEMBRANE[1]: 0.03, MEMBRANE[2]: 0.03 / 1e-3**2}  # ruptures at 10 mm
     options, refine = late_grids(np.arange(0.0, 1.0, 1e-3), values)[MEMBRANE]
-    assert refine
+    assert not refine  # the early scans' flags stand: the depth is not refined
     ruptures = [depth + np.sqrt(force / a2) for depth, force, a2 in options]
     assert ruptures == pytest.approx([10e-3] * len(options), abs=1e-12)
     assert {round(np.sqrt(force / a2), 6) for _, force, a2 in options} >= {0.0003, 0.001, 0.005}
     assert late_grids(np.arange(0.0, 1.0, 1e-3), {})[MEMBRANE][0] == []  # no membrane fitted: nothing to vary
+
+
+def test_membrane_options_outside_the_ranges_are_left_out_not_clipped():
+    """Clipped to its range, a force or stiffness would move the rupture point the grid holds."""
+    values = {MEMBRANE[0]: 9e-3, MEMBRANE[1]: 4.0, MEMBRANE[2]: 4.0 / 1e-3**2}  # 4 N: x1.4 and x2 exceed 5 N
+    options, _ = late_grids(np.arange(0.0, 1.0, 1e-3), values)[MEMBRANE]
+    assert options and max(force for _, force, _ in options) <= 5.0
+    assert max(a2 for _, _, a2 in options) <= 1e7
+    ruptures = [depth + np.sqrt(force / a2) for depth, force, a2 in options]
+    assert ruptures == pytest.approx([10e-3] * len(options), abs=1e-12)
 
 
 def _recording(subject, speed_m_s, rng):
@@ -44,5 +54,7 @@ def test_a_membrane_that_dimples_further_than_the_depth_scan_is_fitted_with_its_
     depth, rupture_force, a2 = (d.improved.values[name] for name in MEMBRANE)
     dimpling = np.sqrt(rupture_force / a2)
     assert dimpling >= 1.5e-3
-    assert depth + dimpling == pytest.approx(10e-3 + np.sqrt(0.04 / 2500.0), abs=0.5e-3)
+    p = subject.parameters  # the recordings' membrane
+    true_rupture_m = p.extra_membrane_depth_m + np.sqrt(p.extra_membrane_rupture_force_N / p.extra_membrane_stiffness_a2_N_m2)
+    assert depth + dimpling == pytest.approx(true_rupture_m, abs=0.5e-3)
     assert d.improved.rmse_holdout < 0.7 * d.baseline.rmse_holdout

@@ -170,6 +170,12 @@ def _captured(subject, problem: Problem, candidates: list[Candidate], misfit: li
     return [c._replace(accepted=c.accepted and not fit_quality(subject, problem, c.model)[1]) for c in candidates]
 
 
+def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
+    """Every candidate judged (:func:`_judged`, :func:`_captured`), and the accepted ones, most evidence first."""
+    judged = _captured(problem.subject, problem, _judged(problem.subject, baseline, fitted, noise, local), misfit)
+    return judged, sorted((c for c in judged if c.accepted), key=lambda c: -c.evidence_nats)
+
+
 def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candidate]:
     """Each fitted candidate with its evidence and whether it wins: a clear win, or a decisive one.
 
@@ -349,7 +355,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     # set (it may be bending the nominal model to mimic the missing physics), or missed the
     # recording's structure (a long relaxing hold may outweigh the insertion and push the
     # puncture away), they also start from the parameter set's own values: there the
-    # events are scanned again with the mechanism on.
+    # events are scanned again with the mechanism on, on the fitted samples (not shared
+    # with the refit, as the events of a start from the refit are).
     starts = [baseline.values]
     if misfit or (getattr(subject, "far_start", True) and _moved_far(subject, baseline.values)):
         starts.append({})
@@ -367,13 +374,11 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     for _ in range(REFIT_ROUNDS if fitted else 0):
         # the local rule only where the fitted data show a significant window too
         local = _holdout_windows(problem, baseline) if significant(mismatch) else None
-        candidates = _captured(subject, problem, _judged(subject, baseline, fitted, noise, local), misfit)
-        accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
+        candidates, accepted = _ranked(problem, baseline, fitted, noise, local, misfit)
         if accepted and not polished and getattr(subject, "polish_winners", False):  # contenders.py
             fitted = polish(problem, fitted, accepted, budget, say)
             noise, polished = _noise([baseline, *fitted]), True
-            candidates = _captured(subject, problem, _judged(subject, baseline, fitted, noise, local), misfit)
-            accepted = sorted((c for c in candidates if c.accepted), key=lambda c: -c.evidence_nats)
+            candidates, accepted = _ranked(problem, baseline, fitted, noise, local, misfit)
         if not accepted:
             break
         # A candidate may win only because its fit found better values of the nominal
@@ -386,6 +391,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
             break
         baseline = again
         mismatch = _windows(problem, baseline, phase, regimes)
+        quality, misfit, suggestion = fit_quality(subject, problem, baseline)
     improved = preferred(subject, accepted, nominal, EVIDENCE_NATS).model if fitted and accepted else None
     if improved is not None and (significant(_windows(problem, improved, phase, regimes)) or above_noise(improved)):
         # forward selection: every other mechanism added to the best single, even one that
@@ -405,7 +411,9 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS,
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
-            win = _second_wins(baseline, best_single, pair, noise)
+            # where the refit failed the gate, a pair too must make the model pass it
+            win = _second_wins(baseline, best_single, pair, noise) and not (misfit and
+                                                                          fit_quality(subject, problem, pair)[1])
             candidates.append(Candidate(pair, evidence_nats(baseline, pair, noise), win))
             if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import nnls
 
-from tissue_models.needle import stick_times
+from tissue_models.needle import CATALOGUE, stick_times
 
 from .locate import one_sample_steps
 
@@ -229,7 +229,8 @@ def late_grids(t_s, values: dict) -> dict:
       sample before the depth moves). Not refined.
     - A second membrane's dimpling and force with its rupture point held (surface + static
       dimpling √(F/a2)): its depth is scanned with a 1 mm dimpling, so a membrane that dimples
-      further is placed too deep otherwise. Its force and stiffness are refined afterwards.
+      further is placed too deep otherwise. Its force and stiffness are refined afterwards
+      (their early scan's flag), its depth is not.
     """
     onset, depth = values.get("contact_onset_m"), values.get("puncture_depth_m")
     contact = []
@@ -242,11 +243,13 @@ def late_grids(t_s, values: dict) -> dict:
     if all(name in values for name in MEMBRANE) and values[MEMBRANE[2]] > 0.0:
         surface, force, a2 = (values[name] for name in MEMBRANE)
         rupture_at = surface + np.sqrt(force / a2)
-        membrane = [(rupture_at - dimpling, factor * force, factor * force / dimpling**2)
-                    for dimpling in MEMBRANE_DIMPLINGS_M for factor in MEMBRANE_FORCE_FACTORS
-                    if rupture_at - dimpling >= MIN_DEFLECTION_M]
+        ranges = [(item.low, item.high) for item in CATALOGUE["extra_membrane"].parameters]
+        options = [(rupture_at - dimpling, factor * force, factor * force / dimpling**2)
+                   for dimpling in MEMBRANE_DIMPLINGS_M for factor in MEMBRANE_FORCE_FACTORS]
+        # an option outside a range is left out, not clipped: clipped, it would move the rupture point
+        membrane = [option for option in options if all(low <= x <= high for x, (low, high) in zip(option, ranges))]
     dt = float(np.median(np.diff(t_s)))
-    return {MEMBRANE: (membrane, True),
+    return {MEMBRANE: (membrane, False),  # the early scans' flags stand: force and stiffness refined, depth not
             ("contact_onset_m", "puncture_depth_m", "contact_linear_share"): (contact, True),
             ("presliding_distance_m", "tip_engagement_distance_m"): (pairs, False),
             ("force_lead_s",): ([(k * dt,) for k in LEAD_GRID_SAMPLES], False)}

@@ -58,8 +58,9 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
     the residual stays within :data:`NOISE_MARGIN` sample-to-sample noise levels), each
     phase reproduced (its residual RMS under :data:`PHASE_MISS` of the recorded level
     about the sensor zero, or within :data:`PHASE_NOISE` noise levels), and no gated
-    parameter at an end of its physical range. Returns (quality, reasons, suggestion);
-    any reason makes the verdict ``nominal_misfit``.
+    parameter at an end of its physical range. Returns (quality, reasons, suggestion); with
+    any reason a mechanism is named only if the model with it passes too, else the verdict is
+    ``nominal_misfit`` (engine.diagnose).
     """
     if not hasattr(subject, "motion_phases"):
         return {}, [], ""
@@ -99,8 +100,8 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
     units = []
     # a force parameter at a bound hints at the unit only where the recorded span itself lies outside the
     # forces the refit's ranges allow (a liver's 1.6 N with its contact damping at the top is no unit error)
-    low_N, high_N = getattr(subject, "force_span", (0.0, np.inf))
-    force_unit_doubt = not low_N <= float(np.ptp(measured[usable])) <= high_N
+    span = getattr(subject, "force_span", None)  # None: every force parameter at a bound is a doubt
+    force_unit_doubt = span is None or not span[0] <= float(np.ptp(measured[usable])) <= span[1]
     for item, end in bound_ends(subject, model):
         value = model.values[item.name]
         reasons.append(f"{item.name} = {value:.4g} is at the {end} end of its physical range "
