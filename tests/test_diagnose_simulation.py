@@ -9,8 +9,10 @@ import pytest
 from bio2haptic.actuator.plant import ActuatorModel, ParameterisedPlant
 from bio2haptic.diagnose.recording import averaged, check_recording
 from bio2haptic.diagnose.needle_events import simulation_samples
-from bio2haptic.diagnose.subjects import ActuatorSubject, NeedleSubject
+from bio2haptic.diagnose.subjects import ActuatorSubject, InfusionSubject, NeedleSubject
+from tissue_models.infusion import DEFAULT_MECHANISMS, InfusionModel
 from tissue_models.needle import NeedleModel, NeedleMotion
+from tissue_models.schedules import FlowSchedule
 from kernel.validation import ParameterError
 
 
@@ -28,6 +30,28 @@ def test_a_still_needle_is_simulated_on_few_samples_with_the_full_answer():
         # exact where the needle moves; interpolated along closed-form relaxation where it is still
         # (5 uN of 47 mN here, far below a force sensor's noise)
         assert np.max(np.abs(thinned - full)) < 1e-4 * np.max(np.abs(full))
+
+
+def test_a_fast_infusion_recording_is_solved_at_fewer_times_with_the_full_answer():
+    """10 Hz for 10 minutes, pump on from the start and off at 300 s: solved every 0.5 s and densely
+    for 5 s after the start and the stop, PCHIP between, for each form the library adds."""
+    subject = InfusionSubject()
+    t = np.arange(0.0, 600.0, 0.1)
+    schedule = FlowSchedule.constant(1e-10, 300.0, 300.0)
+    table = pd.DataFrame({"t_s": t, "Q_m3_s": schedule.flow_at(t), "p_Pa": np.random.default_rng(0).normal(0.0, 10.0, t.size)})
+    prepared = subject.prepare(check_recording(table, "infusion"))
+    assert prepared["solved"].size < 0.25 * t.size
+    for extra in ((), ("tissue_viscoelasticity",), ("backflow",), ("line_compliance",)):
+        mechanisms = DEFAULT_MECHANISMS | set(extra)
+        full = InfusionModel(subject.parameters, mechanisms=mechanisms, n_cells=subject.cells).solve(
+            prepared["schedule"], prepared["t"], rtol=1e-5, atol_Pa=1e-2).measured_pressure_Pa
+        assert np.max(np.abs(subject.predict({}, mechanisms, prepared) - full)) < 1.0  # Pa, of ~2.4 kPa
+
+
+def test_a_slow_infusion_recording_is_solved_at_every_sample():
+    t = np.arange(0.0, 1200.0, 1.0)  # as the blind benchmarks' recordings (1 s and 2 s)
+    table = pd.DataFrame({"t_s": t, "Q_m3_s": np.where(t < 600.0, 1e-10, 0.0), "p_Pa": np.random.default_rng(0).normal(0.0, 10.0, t.size)})
+    assert InfusionSubject().prepare(check_recording(table, "infusion"))["solved"].size == t.size
 
 
 def test_parameterised_plant_reproduces_the_model_for_any_values():

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 from scipy.integrate import cumulative_trapezoid
+from scipy.interpolate import PchipInterpolator
 
 from bio2haptic.actuator import damper
 from bio2haptic.actuator.parameters import ActuatorParameters, load_actuator_parameters
@@ -180,7 +181,8 @@ class InfusionSubject(Subject):
         t = recording.table["t_s"].to_numpy()
         flow = np.clip(recording.table["Q_m3_s"].to_numpy(), 0.0, None)
         pumping = float(np.mean(flow[flow > 0.0])) if np.any(flow > 0.0) else 0.0
-        return {"t": t - t[0], "schedule": FlowSchedule.from_series(t - t[0], flow), "pumping_m3_s": pumping}
+        return {"t": t - t[0], "schedule": FlowSchedule.from_series(t - t[0], flow), "pumping_m3_s": pumping,
+                "solved": output_samples(t - t[0], flow)}
 
     def grid_points(self, values: dict, items, mechanisms, prepared: dict):
         """A leak's joint grid placed on the recording: its share of the flow and its opening at the plateau.
@@ -218,7 +220,11 @@ class InfusionSubject(Subject):
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
         parameters = self.parameters_with(values)
         model = InfusionModel(parameters, mechanisms=frozenset(mechanisms), n_cells=self.cells)
-        return model.solve(prepared["schedule"], prepared["t"], rtol=1e-5, atol_Pa=1e-2).measured_pressure_Pa
+        t, solved = prepared["t"], prepared["solved"]
+        pressure = model.solve(prepared["schedule"], t[solved], rtol=1e-5, atol_Pa=1e-2).measured_pressure_Pa
+        if solved.size == t.size:
+            return pressure
+        return PchipInterpolator(t[solved], pressure)(t)
 
     def labels(self, recording: Recording, predicted: np.ndarray, values: dict | None = None):
         flow = recording.table["Q_m3_s"].to_numpy()
@@ -230,6 +236,30 @@ class InfusionSubject(Subject):
                          np.where(slope < -0.02 * scale, "falling pressure", "steady pressure"))
         return phase.astype(object), {"trend": trend.astype(object),
                                       "level": _tertiles(predicted, ("low pressure", "mid pressure", "high pressure"))}
+
+
+OUTPUT_STEP_S = 0.5  # an infusion recording sampled faster is solved at this spacing and interpolated ...
+SETTLE_S = 5.0  # ... except within this long after its start and after each change of the flow
+
+
+def output_samples(t_s: np.ndarray, flow_m3_s: np.ndarray) -> np.ndarray:
+    """Indices of the samples an infusion prediction is solved at; the rest are interpolated (PCHIP).
+
+    The pressure is smooth between changes of the flow, so a recording sampled faster than
+    :data:`OUTPUT_STEP_S` is solved at that spacing, and at every sample for :data:`SETTLE_S`
+    after its start and after each change. On the 10-minute 10-Hz recording of
+    ``benchmarks/diagnose_speed.py`` that is within 0.33 Pa of the solve at every sample for
+    the base, creep, a leak and line compliance (``tests/test_diagnose_simulation.py``).
+    """
+    spacing_s = float(np.median(np.diff(t_s))) if t_s.size > 1 else OUTPUT_STEP_S
+    step = max(1, int(np.floor(OUTPUT_STEP_S / spacing_s + 1e-9)))
+    keep = np.zeros(t_s.size, dtype=bool)
+    keep[::step] = True
+    keep[-1] = True
+    keep[t_s <= t_s[0] + SETTLE_S] = True
+    for change in np.flatnonzero(np.diff(flow_m3_s) != 0.0):
+        keep[(t_s >= t_s[change]) & (t_s <= t_s[change + 1] + SETTLE_S)] = True
+    return np.flatnonzero(keep)
 
 
 # -- needle -----------------------------------------------------------------------------
