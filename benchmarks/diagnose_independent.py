@@ -127,6 +127,8 @@ def main() -> None:
     args = parser.parse_args()
     generator = independent_needle if args.kind == "needle" else independent_infusion
     work = generator.case_set()[:args.cases][args.skip:]
+    if not work:  # --cases counts from the list's start, --skip within those
+        parser.error(f"no cases left: --skip {args.skip} leaves none of the first {args.cases} cases")
     run = functools.partial(run_needle if args.kind == "needle" else run_infusion, interleaved=args.interleaved)
     started = time.perf_counter()
     results = []
