@@ -161,18 +161,19 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
     return evidence, bool(evidence > EVIDENCE_NATS and better)
 
 
-def _captured(subject, problem: Problem, candidates: list[Candidate], misfit: list) -> list[Candidate]:
-    """Where the nominal refit failed the fit-quality gate (``misfit``), a candidate wins only if the
-    model with it passes the gate: a mechanism that does not make the model capture the recording
-    is not named on it."""
+def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> list[Candidate]:
+    """Where the nominal refit failed the fit-quality gate (``misfit``), a candidate (or pair) wins only
+    if the model with it passes the gate: a mechanism that does not make the model capture the
+    recording is not named on it."""
     if not misfit:
         return candidates
-    return [c._replace(accepted=c.accepted and not fit_quality(subject, problem, c.model)[1]) for c in candidates]
+    return [c._replace(accepted=c.accepted and not fit_quality(problem.subject, problem, c.model)[1])
+            for c in candidates]
 
 
 def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
     """Every candidate judged (:func:`_judged`, :func:`_captured`), and the accepted ones, most evidence first."""
-    judged = _captured(problem.subject, problem, _judged(problem.subject, baseline, fitted, noise, local), misfit)
+    judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local), misfit)
     return judged, sorted((c for c in judged if c.accepted), key=lambda c: -c.evidence_nats)
 
 
@@ -411,11 +412,10 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS,
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
-            # where the refit failed the gate, a pair too must make the model pass it
-            win = _second_wins(baseline, best_single, pair, noise) and not (misfit and
-                                                                          fit_quality(subject, problem, pair)[1])
-            candidates.append(Candidate(pair, evidence_nats(baseline, pair, noise), win))
-            if win and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
+            (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise),
+                                                      _second_wins(baseline, best_single, pair, noise))], misfit)
+            candidates.append(judged)
+            if judged.accepted and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
     final = improved or baseline
     remaining = significant(_windows(problem, final, phase, regimes))

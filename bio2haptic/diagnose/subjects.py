@@ -256,9 +256,15 @@ def output_samples(t_s: np.ndarray, flow_m3_s: np.ndarray) -> np.ndarray:
     keep = np.zeros(t_s.size, dtype=bool)
     keep[::step] = True
     keep[-1] = True
-    keep[t_s <= t_s[0] + SETTLE_S] = True
-    for change in np.flatnonzero(np.diff(flow_m3_s) != 0.0):
-        keep[(t_s >= t_s[change]) & (t_s <= t_s[change + 1] + SETTLE_S)] = True
+    # every sample from the start and from each change to SETTLE_S after it: the stretches
+    # marked by a running count of their starts and ends (a recorded flow may change at every sample)
+    changes = np.flatnonzero(np.diff(flow_m3_s) != 0.0)
+    starts = np.r_[0, changes]
+    ends = np.searchsorted(t_s, np.r_[t_s[0], t_s[changes + 1]] + SETTLE_S, side="right")
+    inside = np.zeros(t_s.size + 1, dtype=int)
+    np.add.at(inside, starts, 1)
+    np.add.at(inside, ends, -1)
+    keep |= np.cumsum(inside)[:-1] > 0
     return np.flatnonzero(keep)
 
 
