@@ -147,3 +147,13 @@ def test_a_verdict_names_the_physics_family_and_the_report_its_form():
     assert forms(subject, {"bulk_viscoelasticity", "backflow"}) == "bulk_viscoelasticity"
     assert forms(subject, {"backflow"}) == ""
     assert {"tissue_viscoelasticity", "bulk_viscoelasticity"} <= set(subject.library)
+
+
+def test_a_needle_warm_up_drift_of_a_few_millinewtons_is_named():
+    """Blind case 1074: a drift of 6 mN settling over a third of a brain recording whose force spans 0.1 N
+    (SNR 8). One at a time, the drift rate's coarse scan tried ±0.02 and ±0.04 N/s, a newton over the
+    recording, and kept none: the verdict was unexplained. The needle's drift grid is sized to the recording."""
+    case = next(case for case in cases() if case.seed == 1074)
+    assert case.label == ("sensor_drift",)
+    result = run_case(case)
+    assert result["verdict"] == "sensor_drift", result

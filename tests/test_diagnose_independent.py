@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bio2haptic.cli import main
-from bio2haptic.diagnose.engine import Problem, fit_quality
+from bio2haptic.diagnose.engine import Problem, diagnose, fit_quality
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import subject_for
 
@@ -92,3 +92,16 @@ def test_a_force_parameter_at_its_top_on_a_recording_of_plausible_forces_is_no_u
     _, reasons, _ = fit_quality(subject, problem, model)
     assert any(reason.startswith("maxwell_stiffness_N_m2 = 1e+09 is at the upper end") for reason in reasons), reasons
     assert not any("unit suspicion" in reason for reason in reasons), reasons
+
+
+def test_a_warm_up_drift_is_named_where_the_contact_speed_cannot_tell_a_viscous_term():
+    """Independent case 7128: liver, a contact without a viscous term pressed at one speed, a warm-up drift
+    (τ 24 s, SNR 4). The refit drew the contact with a Kelvin-Voigt damping of 1.7e4 N s/m², so the held-out
+    run, punctured at 2.5 times the speed, ruptured early; that error hid the drift (verdict unexplained)."""
+    case = next(case for case in generator.case_set() if case.seed == 7128)
+    table, held, _, _ = generator.recordings(case)
+    d = diagnose(subject_for("needle"), check_recording(table, "needle"), holdout=check_recording(held, "needle"))
+    assert d.verdict == "sensor_drift"
+    damping = d.baseline.values["maxwell_stiffness_N_m2"] * d.baseline.values["maxwell_time_s"]
+    assert damping < 1e3, d.baseline.values  # N s/m²: no Kelvin-Voigt term the recording did not ask for
+    assert d.improved.rmse_holdout < 0.9 * d.baseline.rmse_holdout

@@ -4,9 +4,10 @@ import dataclasses
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from bio2haptic.diagnose.fit import Problem
-from bio2haptic.diagnose.needle_events import TRANSITION_GRID_M, contact_fit
+from bio2haptic.diagnose.needle_events import TRANSITION_GRID_M, contact_fit, viscous_identifiable
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import subject_for
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
@@ -91,3 +92,37 @@ def test_the_refit_reaches_the_abrupt_limits_and_keeps_the_set_s_transitions_whe
     assert own.values["presliding_distance_m"] == brain.presliding_distance_m
     assert own.values["tip_engagement_distance_m"] == brain.tip_engagement_distance_m
     assert min(TRANSITION_GRID_M) <= 1e-8
+
+
+def _contact_at(speeds_m_s, onset_m=0.5e-3, law=(20.0, 8e3, 2e3), seed=4):
+    """A Kelvin-Voigt contact f = a1·δ + a2·δ² + c·δ·v pressed at each speed in turn (1 s each), 100 Hz."""
+    t = np.arange(0.0, len(speeds_m_s), 0.01)
+    v = np.asarray(speeds_m_s)[np.minimum(t.astype(int), len(speeds_m_s) - 1)]
+    z = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.01)])
+    deflection = np.clip(z - onset_m, 0.0, None)
+    a1, a2, c = law
+    force = a1 * deflection + a2 * deflection**2 + c * deflection * v
+    return z, v, force + np.random.default_rng(seed).normal(0.0, 1e-4, t.size)
+
+
+def test_a_viscous_contact_term_is_told_from_the_spring_only_where_the_speed_varies():
+    z, v, _ = _contact_at([2e-3, 2e-3, 2e-3])
+    assert not viscous_identifiable(z - z[0], v)
+    z, v, _ = _contact_at([1e-3, 3e-3, 2e-3])
+    assert viscous_identifiable(z - z[0], v)
+
+
+def test_contact_fit_at_one_speed_leaves_a_spring_a_spring_and_finds_a_viscous_term_at_several():
+    """At one speed v0 a viscous term c·δ·v0 is a spring c·v0·δ. A linear spring pressed at 2 mm/s
+    (independent needle 7128's symptom): the fit without the check drew it as c = 2.5e4 N s/m² and
+    a1 = 0 on this noise, and the held-out run at another speed then ruptured millimetres early."""
+    t = np.arange(0.0, 4.0, 0.01)
+    z = -2e-3 + 0.5 * 0.02 * np.minimum(t, 0.1) ** 2 + 2e-3 * np.clip(t - 0.1, 0.0, None)  # 20 mm/s² to 2 mm/s
+    v = np.gradient(z, t)
+    force = 50.0 * np.clip(z - 1e-3, 0.0, None) + np.random.default_rng(6).normal(0.0, 1e-3, t.size)
+    onset, a1, a2, c = contact_fit(z, v, force, z_puncture_m=float(z[-1]))
+    assert c == 0.0 and a1 == pytest.approx(50.0, rel=0.02) and onset == pytest.approx(1e-3, abs=0.1e-3)
+    law = (20.0, 8e3, 2e3)
+    z, v, force = _contact_at([1e-3, 3e-3, 2e-3], law=law)
+    onset, a1, a2, c = contact_fit(z, v, force, z_puncture_m=float(z[-1]))
+    assert c == pytest.approx(law[2], rel=0.1) and a1 == pytest.approx(law[0], rel=0.25)

@@ -24,6 +24,10 @@ CONTACT_ONSETS = 60  # onsets tried by the contact's linear fit, between the fir
 # its Kelvin-Voigt limit c·δ·δ̇ with c = K'·τ (docs/diagnosis.md, "Needle refit bounds")
 KELVIN_VOIGT_TIME_S = 1e-4
 MIN_VISCOUS_SHARE = 0.05  # of the puncture force: a fitted viscous term below this is not taken as one
+# At one speed v0 the viscous term c·δ·v0 is a spring of stiffness c·v0: the contact's samples tell c only
+# where the part of δ·δ̇ that a1·δ + a2·δ² cannot draw is at least this share of it (speed smoothed first)
+MIN_VISCOUS_INDEPENDENCE = 0.02
+SPEED_SMOOTHING_SHARE = 0.05  # of the samples: the moving mean that takes a differentiated position's noise out
 
 
 def simulation_samples(t_s: np.ndarray, z_m: np.ndarray, stick_speed_m_s: float) -> np.ndarray:
@@ -83,25 +87,56 @@ def contact_fit(z_m, v_m_s, force_N, z_puncture_m):
 
     At a given onset the law is linear in (a1, a2, c), so it is fitted by non-negative least
     squares (zero force before the onset) at each of :data:`CONTACT_ONSETS` onsets; the best
-    onset wins. ``force_N`` is relative to the level before contact. Returns
-    (onset [m], a1 [N/m], a2 [N/m²], c [N s/m²]) or None with too few samples.
+    onset wins. ``force_N`` is relative to the level before contact. Where the speed in
+    contact hardly varies, c·δ·δ̇ cannot be told from a1·δ (:func:`viscous_identifiable`) and
+    c is 0: any split of the two would be the noise's, and another speed would show it.
+    Returns (onset [m], a1 [N/m], a2 [N/m²], c [N s/m²]) or None with too few samples.
     """
     if z_m.size < 5 or z_puncture_m - z_m[0] < 2e-4:
         return None
+    speed = np.clip(v_m_s, 0.0, None)
+    smoothed = moving_mean(speed, max(1, int(SPEED_SMOOTHING_SHARE * z_m.size)))
     best = None
     for onset in np.linspace(z_m[0], z_puncture_m - 1e-4, CONTACT_ONSETS):
         deflection = np.clip(z_m - onset, 0.0, None)
         touching = deflection > 0.0
         if touching.sum() < 3:
             continue
-        columns = np.column_stack([deflection, deflection**2, deflection * np.clip(v_m_s, 0.0, None)])[touching]
+        d = deflection[touching]
+        columns = [d, d**2]
+        if viscous_identifiable(d, smoothed[touching]):
+            columns.append(d * speed[touching])
+        columns = np.column_stack(columns)
         scale = np.linalg.norm(columns, axis=0)
         scale[scale == 0.0] = 1.0
         coefficients, residual = nnls(columns / scale, force_N[touching])
         sse = residual**2 + float(force_N[~touching] @ force_N[~touching])
         if best is None or sse < best[0]:
-            best = (sse, float(onset), *(coefficients / scale))
+            law = np.zeros(3)
+            law[:coefficients.size] = coefficients / scale
+            best = (sse, float(onset), *law)
     return None if best is None else best[1:]
+
+
+def moving_mean(series: np.ndarray, width: int) -> np.ndarray:
+    """Mean over ``width`` samples about each one (fewer at the ends)."""
+    kernel = np.ones(width)
+    return np.convolve(series, kernel, mode="same") / np.convolve(np.ones(series.size), kernel, mode="same")
+
+
+def viscous_identifiable(deflection_m, speed_m_s) -> bool:
+    """Whether contact samples can tell a viscous term c·δ·δ̇ from the spring a1·δ + a2·δ².
+
+    It can where the part of δ·δ̇ that the spring's two columns do not draw is at least
+    :data:`MIN_VISCOUS_INDEPENDENCE` of it: at one speed it draws all of it.
+    """
+    viscous = deflection_m * speed_m_s
+    norm = float(np.linalg.norm(viscous))
+    if norm == 0.0:
+        return False
+    spring = np.column_stack([deflection_m, deflection_m**2])
+    drawn = spring @ np.linalg.lstsq(spring, viscous, rcond=None)[0]
+    return bool(np.linalg.norm(viscous - drawn) >= MIN_VISCOUS_INDEPENDENCE * norm)
 
 
 def _punctures(zi, fi):

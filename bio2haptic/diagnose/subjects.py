@@ -285,6 +285,25 @@ def membrane_forces_N(force_N: np.ndarray) -> np.ndarray:
     return np.geomspace(low, top, int(round(np.log(top / low) / np.log(step))) + 1)
 
 
+# A drift's grid: settling times from a warm-up of seconds to a linear drift, and the drift it reaches by the
+# end of the recording as a share of the recorded force span, either sign (the rate follows from both)
+DRIFT_TIMES_S = (*np.geomspace(2.0, 200.0, 9), 1e3, 1e5)  # the local fit hardly moves τ: a fine grid
+DRIFT_SHARES = (0.01, 0.03, 0.1, 0.3)
+
+
+def drift_options(t_s: np.ndarray, measured: np.ndarray) -> list:
+    """(rate, settling time) pairs of a sensor drift s·τ·(1 − e^(−t/τ)) sized to the recording.
+
+    One at a time, the rate's coarse scan over its whole range (±0.05 N/s) tries drifts of
+    a newton or more on a brain recording of 0.1 N and keeps none; a warm-up of seconds
+    then has no start in its basin.
+    """
+    duration = float(t_s[-1] - t_s[0])
+    span = float(np.nanmax(measured) - np.nanmin(measured))
+    return [(sign * share * span / (settle * -np.expm1(-duration / settle)), settle)
+            for settle in DRIFT_TIMES_S for share in DRIFT_SHARES for sign in (-1.0, 1.0)]
+
+
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
 
 # Bounds of the needle's nominal refit: physical ranges spanning the tissues a needle recording
@@ -432,6 +451,7 @@ class NeedleSubject(Subject):
             fitted = [(*option, deep) for option in fitted for deep in (1.0, self._homogeneous)]
             names = (*names, DEEP_LAYERS.name)
         return {names: (events, True, [(fitted, event_samples(z))]),
+                ("sensor_drift_N_s", "sensor_drift_time_s"): (drift_options(prepared["t"], prepared["force"]), True),
                 MEMBRANE: (placed, False),
                 ("extra_membrane_rupture_force_N", "extra_membrane_stiffness_a2_N_m2"): (membranes, True)}
 
