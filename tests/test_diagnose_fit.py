@@ -188,3 +188,20 @@ def test_the_infusion_has_no_decisive_wins():
     (judged,) = _judged(subject_for("needle"), reference, [dataclasses.replace(
         compliance, mechanisms=frozenset({"sensor_drift"}))], (1.0, 0.0), None)
     assert judged.accepted
+
+
+def test_a_gain_its_values_keep_with_the_mechanism_off_is_not_the_mechanisms():
+    """A candidate whose nominal values alone predict the held-out data as well wins nothing of its own."""
+    from bio2haptic.diagnose.engine import _judged
+    subject = subject_for("needle")
+    noise = np.random.default_rng(7).normal(0.0, 1.0, 4000)
+    misfit = 1.5 * np.sin(2 * np.pi * 3 * np.linspace(0.0, 1.0, noise.size))
+    reference = dataclasses.replace(_held_out(noise + misfit), rmse_fit=1.0)
+    drift = dataclasses.replace(_held_out(noise), mechanisms=frozenset({"sensor_drift"}), rmse_fit=0.99)
+    (alone,) = _judged(subject, reference, [drift], (1.0, 0.0), None)
+    assert alone.accepted
+    for without, accepted in ((noise + 0.05 * misfit, False), (noise + 0.9 * misfit, True)):
+        off = lambda model, residual=without: dataclasses.replace(_held_out(residual), rmse_fit=1.0)  # noqa: E731
+        (judged,) = _judged(subject, reference, [drift], (1.0, 0.0), None, off)
+        assert judged.accepted is accepted
+        assert judged.evidence_nats == alone.evidence_nats  # the ranking stays the gain over the reference

@@ -105,3 +105,17 @@ def test_a_warm_up_drift_is_named_where_the_contact_speed_cannot_tell_a_viscous_
     damping = d.baseline.values["maxwell_stiffness_N_m2"] * d.baseline.values["maxwell_time_s"]
     assert damping < 1e3, d.baseline.values  # N s/m²: no Kelvin-Voigt term the recording did not ask for
     assert d.improved.rmse_holdout < 0.9 * d.baseline.rmse_holdout
+
+
+def test_a_gain_the_candidates_values_keep_without_its_mechanism_names_nothing():
+    """Independent null 7101 with blocks held out: a drift's fit moved the rupture force by 0.5 % and with it
+    the puncture in a held-out block. It won over 200 nats over the refit, 5 over its own values without the
+    drift, and was named sensor_drift."""
+    from bio2haptic.diagnose.engine import DECISIVE_NATS
+    case = next(case for case in generator.case_set() if case.seed == 7101)
+    assert case.label == ()
+    table, _, _, _ = generator.recordings(case)
+    d = diagnose(subject_for("needle"), check_recording(table, "needle"))
+    drift = next(c for c in d.candidates if c.model.mechanisms - d.baseline.mechanisms == {"sensor_drift"})
+    assert drift.evidence_nats > DECISIVE_NATS and not drift.accepted
+    assert d.verdict in ("none", "unexplained")

@@ -22,7 +22,9 @@
    worse than the nominal model it nests (a worse fit failed; its held-out gain is not the
    mechanism's). It is also accepted on evidence alone when that is decisive: at least
    :data:`DECISIVE_NATS`, no worse a fit, and ahead of every other physics by the evidence
-   threshold (:func:`_judged`). The best winners are fitted
+   threshold (:func:`_judged`). For the needle a candidate must also beat its own values
+   with its mechanism off where those predict the held-out data better than the refit (a
+   gain they keep is the nominal values'). The best winners are fitted
    further before they are compared, and a family's further form must beat the first
    forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
    best single mechanism, every other mechanism is added to it (forward selection); the
@@ -43,6 +45,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -173,11 +176,13 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
 
 def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
     """Every candidate judged (:func:`_judged`, :func:`_captured`), and the accepted ones, most evidence first."""
-    judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local), misfit)
+    off = functools.partial(_switched_off, problem, baseline) if getattr(problem.subject, "ablated_reference",
+                                                                           False) else None
+    judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local, off), misfit)
     return judged, sorted((c for c in judged if c.accepted), key=lambda c: -c.evidence_nats)
 
 
-def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candidate]:
+def _judged(subject, reference: Model, fitted: list, noise, local, off=None) -> list[Candidate]:
     """Each fitted candidate with its evidence and whether it wins: a clear win, or a decisive one.
 
     A decisive win has :data:`DECISIVE_NATS` of evidence, twice the most that any null of the
@@ -186,16 +191,43 @@ def _judged(subject, reference: Model, fitted: list, noise, local) -> list[Candi
     physics reproduce alike is the nominal model's misfit, not one mechanism's. It names an
     effect that the nominal refit absorbed in part, which the 10 % held-out gain misses when
     the noise dominates the held-out RMSE. Only for subjects with ``decisive_wins``.
+
+    With ``off`` (for subjects with ``ablated_reference``) a candidate must also earn a gain of
+    its own: where its values with its mechanism off (``off(model)``, :func:`_switched_off`)
+    predict the held-out data better than the reference, it must beat them too, by a clear win
+    or by :data:`DECISIVE_NATS`. A gain they keep is the nominal values', not the mechanism's.
+    Its evidence (the ranking) stays that over the reference.
     """
-    judged = [(model, named(subject, model.mechanisms - reference.mechanisms),
-               *_clear_win(reference, model, noise, local)) for model in fitted]
+    judged = []
+    for model in fitted:
+        evidence, win = _clear_win(reference, model, noise, local)
+        without = off(model) if off is not None else None
+        own = True
+        if without is not None and without.rmse_holdout < reference.rmse_holdout:
+            evidence_off, win_off = _clear_win(without, model, noise, local)
+            own = win_off or evidence_off >= DECISIVE_NATS
+        judged.append((model, named(subject, model.mechanisms - reference.mechanisms), evidence, win, own))
     out = []
-    for model, family, evidence, win in judged:
+    for model, family, evidence, win, own in judged:
         decisive = (getattr(subject, "decisive_wins", False) and evidence >= DECISIVE_NATS
                     and model.rmse_fit <= reference.rmse_fit
-                    and all(evidence - other >= EVIDENCE_NATS for _, rival, other, _ in judged if rival != family))
-        out.append(Candidate(model, evidence, bool(win or decisive)))
+                    and all(evidence - other >= EVIDENCE_NATS for _, rival, other, *_ in judged if rival != family))
+        out.append(Candidate(model, evidence, bool((win or decisive) and own)))
     return out
+
+
+def _switched_off(problem: Problem, reference: Model, model: Model) -> Model | None:
+    """The reference's mechanisms at ``model``'s fitted values: the candidate with its mechanism off.
+
+    Independent needle null 7101, blocks held out: a sensor drift's fit moved the rupture force by
+    0.5 % and with it the puncture in a held-out block, and won 223 nats; over the same values
+    without the drift it won 5.
+    """
+    values = {name: value for name, value in model.values.items() if name in reference.values}
+    try:
+        return problem.model_of(reference.mechanisms, values)
+    except ParameterError:
+        return None
 
 
 def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:

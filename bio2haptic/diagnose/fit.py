@@ -408,6 +408,10 @@ class Problem:
         sigma, rho = noise_model(self._error(predicted, mask))
         return 2.0 * sigma**2 * (1.0 + rho) / (1.0 - rho)
 
+    def model_of(self, mechanisms, values) -> Model:
+        """The model of ``mechanisms`` at ``values``, as a fit would report it, without fitting."""
+        return self._model(frozenset(mechanisms), values, 0)
+
     def _model(self, mechanisms, values, evaluations) -> Model:
         predicted = self.simulate(values, mechanisms)
         if predicted is None:

@@ -381,6 +381,8 @@ class NeedleSubject(Subject):
     nominal_evaluations = 160
     starts = 2  # local refinements from the best points of the event scan
     events_from_all = True  # a puncture in a held-out block still places the events (see Problem.fit)
+    # a candidate's fit may move such a puncture by a sample: it must also beat its values without it (engine)
+    ablated_reference = True
     # the recorded force span [N] a tissue within the refit's ranges may give: a rupture force's range
     force_span = next((item.low, item.high) for item in NEEDLE_NOMINAL if item.name == "rupture_force_N")
     far_start = False  # candidates start from the refit only (the parameter set is a start, not a prior)
