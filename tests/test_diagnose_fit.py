@@ -192,7 +192,7 @@ def test_the_infusion_has_no_decisive_wins():
 
 def test_a_gain_its_values_keep_with_the_mechanism_off_is_not_the_mechanisms():
     """A candidate whose nominal values alone predict the held-out data as well wins nothing of its own."""
-    from bio2haptic.diagnose.engine import _judged
+    from bio2haptic.diagnose.engine import DECISIVE_NATS, _clear_win, _judged
     subject = subject_for("needle")
     noise = np.random.default_rng(7).normal(0.0, 1.0, 4000)
     misfit = 1.5 * np.sin(2 * np.pi * 3 * np.linspace(0.0, 1.0, noise.size))
@@ -200,8 +200,14 @@ def test_a_gain_its_values_keep_with_the_mechanism_off_is_not_the_mechanisms():
     drift = dataclasses.replace(_held_out(noise), mechanisms=frozenset({"sensor_drift"}), rmse_fit=0.99)
     (alone,) = _judged(subject, reference, [drift], (1.0, 0.0), None)
     assert alone.accepted
-    for without, accepted in ((noise + 0.05 * misfit, False), (noise + 0.9 * misfit, True)):
-        off = lambda model, residual=without: dataclasses.replace(_held_out(residual), rmse_fit=1.0)  # noqa: E731
-        (judged,) = _judged(subject, reference, [drift], (1.0, 0.0), None, off)
-        assert judged.accepted is accepted
+    # a share of the misfit that the candidate's values keep with the mechanism off: nearly all of it,
+    # none (0.9: a clear win over them), 0.3 (under 10 % of their RMSE but over 67.4 nats: decisive), and
+    # values that predict worse than the reference (1.2: not a rival, the candidate wins over the reference)
+    for share_left, accepted in ((0.05, False), (0.9, True), (0.3, True), (1.2, True)):
+        without = dataclasses.replace(_held_out(noise + share_left * misfit), rmse_fit=1.0)
+        (judged,) = _judged(subject, reference, [drift], (1.0, 0.0), None, lambda model, off=without: off)
+        assert judged.accepted is accepted, share_left
         assert judged.evidence_nats == alone.evidence_nats  # the ranking stays the gain over the reference
+    third = dataclasses.replace(_held_out(noise + 0.3 * misfit), rmse_fit=1.0)
+    evidence, win = _clear_win(third, drift, (1.0, 0.0))
+    assert not win and evidence >= DECISIVE_NATS  # the 0.3 case is the decisive branch's

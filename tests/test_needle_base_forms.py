@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from bio2haptic.diagnose.fit import Problem
-from bio2haptic.diagnose.needle_events import TRANSITION_GRID_M, contact_fit, viscous_identifiable
+from bio2haptic.diagnose.needle_events import TRANSITION_GRID_M, contact_fit, moving_mean, viscous_identifiable
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import subject_for
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
@@ -126,3 +126,22 @@ def test_contact_fit_at_one_speed_leaves_a_spring_a_spring_and_finds_a_viscous_t
     z, v, force = _contact_at([1e-3, 3e-3, 2e-3], law=law)
     onset, a1, a2, c = contact_fit(z, v, force, z_puncture_m=float(z[-1]))
     assert c == pytest.approx(law[2], rel=0.1) and a1 == pytest.approx(law[0], rel=0.25)
+
+
+def test_a_position_noise_of_a_micrometre_does_not_make_one_speed_look_like_several():
+    """Differentiated, 1 µm of position noise at 100 Hz is ±0.14 mm/s of speed noise: raw, it makes δ·δ̇ look
+    independent of the spring; smoothed over 5 % of the samples, the contact is seen pressed at one speed."""
+    t = np.arange(0.0, 4.0, 0.01)
+    z = 2e-3 * t + np.random.default_rng(8).normal(0.0, 1e-6, t.size)
+    v = np.gradient(z, t)
+    assert viscous_identifiable(z - z[0], v)  # the raw speed's noise alone
+    assert not viscous_identifiable(z - z[0], moving_mean(v, int(0.05 * t.size)))
+    force = 50.0 * np.clip(z - 1e-3, 0.0, None) + np.random.default_rng(9).normal(0.0, 1e-3, t.size)
+    assert contact_fit(z, v, force, z_puncture_m=float(z[-1]))[3] == 0.0
+
+
+def test_moving_mean_is_the_mean_over_its_window_cut_at_the_ends():
+    x = np.random.default_rng(10).normal(size=50)
+    for width in (1, 4, 7, 50):
+        expected = [x[max(i - width // 2, 0):min(i - width // 2 + width, x.size)].mean() for i in range(x.size)]
+        assert np.allclose(moving_mean(x, width), expected)

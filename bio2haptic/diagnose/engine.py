@@ -176,8 +176,8 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
 
 def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
     """Every candidate judged (:func:`_judged`, :func:`_captured`), and the accepted ones, most evidence first."""
-    off = functools.partial(_switched_off, problem, baseline) if getattr(problem.subject, "ablated_reference",
-                                                                           False) else None
+    ablated = getattr(problem.subject, "ablated_reference", False)
+    off = functools.partial(_switched_off, problem, baseline) if ablated else None
     judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local, off), misfit)
     return judged, sorted((c for c in judged if c.accepted), key=lambda c: -c.evidence_nats)
 
@@ -201,7 +201,8 @@ def _judged(subject, reference: Model, fitted: list, noise, local, off=None) -> 
     judged = []
     for model in fitted:
         evidence, win = _clear_win(reference, model, noise, local)
-        without = off(model) if off is not None else None
+        # only a candidate that could be accepted is simulated with its mechanism off
+        without = off(model) if off is not None and (win or evidence >= DECISIVE_NATS) else None
         own = True
         if without is not None and without.rmse_holdout < reference.rmse_holdout:
             evidence_off, win_off = _clear_win(without, model, noise, local)

@@ -290,7 +290,7 @@ class Problem:
         # Parameters that move events (a puncture depth, a delay of whole periods) have no
         # useful derivative: they are scanned first, then refined with the rest if smooth.
         # A fit that starts from fitted values scans only its new parameters.
-        ranked = []  # the points of the last joint scan, best first, for the multi-start
+        ranked = []  # the points of the first joint scan (a needle's events), best first, for the multi-start
         others = []  # the best points of a scan's other options, each refined apart (see below)
 
         def rank(group, options, samples=None):
@@ -304,9 +304,10 @@ class Problem:
             group = key if isinstance(key, tuple) else (key,)
             if set(group) & set(start) or len(options) == 0:
                 continue
-            ranked = rank(group, options)
-            if ranked:
-                values.update(ranked[0])
+            points = rank(group, options)
+            if points:
+                values.update(points[0])
+            ranked = ranked or points
             # other options, (options, samples) pairs each judged on its own samples
             others += [best for other, samples in (alternatives[0] if alternatives else ())
                        for best in rank(group, other, samples)[:1]]

@@ -119,9 +119,12 @@ def contact_fit(z_m, v_m_s, force_N, z_puncture_m):
 
 
 def moving_mean(series: np.ndarray, width: int) -> np.ndarray:
-    """Mean over ``width`` samples about each one (fewer at the ends)."""
-    kernel = np.ones(width)
-    return np.convolve(series, kernel, mode="same") / np.convolve(np.ones(series.size), kernel, mode="same")
+    """Mean over ``width`` samples about each one (fewer at the ends), by cumulative sums."""
+    width = int(np.clip(width, 1, max(series.size, 1)))
+    sums = np.concatenate([[0.0], np.cumsum(series)])
+    first = np.arange(series.size) - width // 2  # the window's first sample, before the ends cut it
+    low, high = np.maximum(first, 0), np.minimum(first + width, series.size)
+    return (sums[high] - sums[low]) / (high - low)
 
 
 def viscous_identifiable(deflection_m, speed_m_s) -> bool:

@@ -33,6 +33,7 @@ from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
 from bio2haptic.kinds import KINDS, kind_named
 from tissue_models.analytic import linear_plateau_Pa, nonlinear_plateau_Pa
 from tissue_models.infusion import InfusionModel, InfusionParameters, backflow_m3_s
+from tissue_models.needle import CATALOGUE as NEEDLE_CATALOGUE
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters
 from tissue_models.parameter_sets import load_parameter_set
 from tissue_models.schedules import FlowSchedule
@@ -294,14 +295,17 @@ DRIFT_SHARES = (0.01, 0.03, 0.1, 0.3)
 def drift_options(t_s: np.ndarray, measured: np.ndarray) -> list:
     """(rate, settling time) pairs of a sensor drift s·τ·(1 − e^(−t/τ)) sized to the recording.
 
-    One at a time, the rate's coarse scan over its whole range (±0.05 N/s) tries drifts of
-    a newton or more on a brain recording of 0.1 N and keeps none; a warm-up of seconds
-    then has no start in its basin.
+    One at a time, the rate's coarse scan over its whole range (±0.05 N/s) would try drifts
+    of a newton or more on a brain recording of 0.1 N and keep none; a warm-up of seconds
+    would then have no start in its basin. Rates beyond the range are clipped to it, and
+    options that then coincide are tried once.
     """
     duration = float(t_s[-1] - t_s[0])
     span = float(np.nanmax(measured) - np.nanmin(measured))
-    return [(sign * share * span / (settle * -np.expm1(-duration / settle)), settle)
-            for settle in DRIFT_TIMES_S for share in DRIFT_SHARES for sign in (-1.0, 1.0)]
+    rate = NEEDLE_CATALOGUE["sensor_drift"].parameters[0]
+    options = {(float(np.clip(sign * share * span / (settle * -np.expm1(-duration / settle)), rate.low, rate.high)),
+                float(settle)): None for settle in DRIFT_TIMES_S for share in DRIFT_SHARES for sign in (-1.0, 1.0)}
+    return list(options)
 
 
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
