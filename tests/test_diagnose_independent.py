@@ -119,3 +119,14 @@ def test_a_gain_the_candidates_values_keep_without_its_mechanism_names_nothing()
     drift = next(c for c in d.candidates if c.model.mechanisms - d.baseline.mechanisms == {"sensor_drift"})
     assert drift.evidence_nats > DECISIVE_NATS and not drift.accepted
     assert d.verdict in ("none", "unexplained")
+
+
+def test_a_pairs_second_mechanism_must_earn_its_own_gain_too():
+    """Independent case 7112 (speed friction, SNR 2) with blocks held out: relaxation was named with a drift
+    whose gain over the relaxation alone its values kept with the drift off."""
+    case = next(case for case in generator.case_set() if case.seed == 7112)
+    table, _, _, _ = generator.recordings(case)
+    d = diagnose(subject_for("needle"), check_recording(table, "needle"))
+    pairs = [c for c in d.candidates if len(c.model.mechanisms - d.baseline.mechanisms) == 2]
+    assert pairs and not any(c.accepted for c in pairs if "sensor_drift" in c.model.mechanisms)
+    assert "sensor_drift" not in d.verdict

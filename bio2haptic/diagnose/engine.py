@@ -22,9 +22,9 @@
    worse than the nominal model it nests (a worse fit failed; its held-out gain is not the
    mechanism's). It is also accepted on evidence alone when that is decisive: at least
    :data:`DECISIVE_NATS`, no worse a fit, and ahead of every other physics by the evidence
-   threshold (:func:`_judged`). For the needle a candidate must also beat its own values
-   with its mechanism off where those predict the held-out data better than the refit (a
-   gain they keep is the nominal values'). The best winners are fitted
+   threshold (:func:`_judged`). For the needle a candidate (and a pair's second mechanism)
+   must also beat its own values with its mechanism off where those predict the held-out
+   data better than the refit (a gain they keep is the nominal values'). The best winners are fitted
    further before they are compared, and a family's further form must beat the first
    forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
    best single mechanism, every other mechanism is added to it (forward selection); the
@@ -203,10 +203,7 @@ def _judged(subject, reference: Model, fitted: list, noise, local, off=None) -> 
         evidence, win = _clear_win(reference, model, noise, local)
         # only a candidate that could be accepted is simulated with its mechanism off
         without = off(model) if off is not None and (win or evidence >= DECISIVE_NATS) else None
-        own = True
-        if without is not None and without.rmse_holdout < reference.rmse_holdout:
-            evidence_off, win_off = _clear_win(without, model, noise, local)
-            own = win_off or evidence_off >= DECISIVE_NATS
+        own = _earns_own(reference, model, without, noise, local)
         judged.append((model, named(subject, model.mechanisms - reference.mechanisms), evidence, win, own))
     out = []
     for model, family, evidence, win, own in judged:
@@ -215,6 +212,15 @@ def _judged(subject, reference: Model, fitted: list, noise, local, off=None) -> 
                     and all(evidence - other >= EVIDENCE_NATS for _, rival, other, *_ in judged if rival != family))
         out.append(Candidate(model, evidence, bool((win or decisive) and own)))
     return out
+
+
+def _earns_own(reference: Model, model: Model, without: Model | None, noise, local=None) -> bool:
+    """Whether ``model`` gains over its own values with its mechanism off (``without``), where those
+    predict the held-out data better than ``reference``: by a clear win or :data:`DECISIVE_NATS`."""
+    if without is None or without.rmse_holdout >= reference.rmse_holdout:
+        return True
+    evidence, win = _clear_win(without, model, noise, local)
+    return win or evidence >= DECISIVE_NATS
 
 
 def _switched_off(problem: Problem, reference: Model, model: Model) -> Model | None:
@@ -445,8 +451,10 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS,
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
-            (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise),
-                                                      _second_wins(baseline, best_single, pair, noise))], misfit)
+            wins = _second_wins(baseline, best_single, pair, noise)
+            if wins and getattr(subject, "ablated_reference", False):  # the second mechanism's own gain
+                wins = _earns_own(best_single, pair, _switched_off(problem, best_single, pair), noise)
+            (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise), wins)], misfit)
             candidates.append(judged)
             if judged.accepted and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
