@@ -176,9 +176,8 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
 
 def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
     """Every candidate judged (:func:`_judged`, :func:`_captured`), and the accepted ones, most evidence first."""
-    ablated = getattr(problem.subject, "ablated_reference", False)
-    off = functools.partial(_switched_off, problem, baseline) if ablated else None
-    judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local, off), misfit)
+    judged = _captured(problem, _judged(problem.subject, baseline, fitted, noise, local, _off(problem, baseline)),
+                       misfit)
     return judged, sorted((c for c in judged if c.accepted), key=lambda c: -c.evidence_nats)
 
 
@@ -221,6 +220,13 @@ def _earns_own(reference: Model, model: Model, without: Model | None, noise, loc
         return True
     evidence, win = _clear_win(without, model, noise, local)
     return win or evidence >= DECISIVE_NATS
+
+
+def _off(problem: Problem, reference: Model):
+    """For subjects with ``ablated_reference``: model → :func:`_switched_off` against ``reference``; else None."""
+    if not getattr(problem.subject, "ablated_reference", False):
+        return None
+    return functools.partial(_switched_off, problem, reference)
 
 
 def _switched_off(problem: Problem, reference: Model, model: Model) -> Model | None:
@@ -452,8 +458,9 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
             wins = _second_wins(baseline, best_single, pair, noise)
-            if wins and getattr(subject, "ablated_reference", False):  # the second mechanism's own gain
-                wins = _earns_own(best_single, pair, _switched_off(problem, best_single, pair), noise)
+            off = _off(problem, best_single)
+            if wins and off is not None:  # the second mechanism's own gain
+                wins = _earns_own(best_single, pair, off(pair), noise)
             (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise), wins)], misfit)
             candidates.append(judged)
             if judged.accepted and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):

@@ -303,9 +303,9 @@ def drift_options(t_s: np.ndarray, measured: np.ndarray) -> list:
     duration = float(t_s[-1] - t_s[0])
     span = float(np.nanmax(measured) - np.nanmin(measured))
     rate = NEEDLE_CATALOGUE["sensor_drift"].parameters[0]
-    options = {(float(np.clip(sign * share * span / (settle * -np.expm1(-duration / settle)), rate.low, rate.high)),
-                float(settle)): None for settle in DRIFT_TIMES_S for share in DRIFT_SHARES for sign in (-1.0, 1.0)}
-    return list(options)
+    options = ((float(np.clip(sign * share * span / (settle * -np.expm1(-duration / settle)), rate.low, rate.high)),
+                float(settle)) for settle in DRIFT_TIMES_S for share in DRIFT_SHARES for sign in (-1.0, 1.0))
+    return list(dict.fromkeys(options))  # in order, each once
 
 
 MIN_TRAVEL_M = 1e-3  # a needle recording must move at least this far to show any tissue physics
