@@ -29,8 +29,8 @@ from bio2haptic.batch.diagnose import diagnose_batch, report_path
 from bio2haptic.benchmarks.blind import case_result, cases, confusion, score
 from bio2haptic.benchmarks.blind_files import case_name, write_case, write_manifest
 
-GOALS = {"top1_single_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou_local": ">= 0.5",
-         "median_holdout_ratio_effects": "<= 0.7"}
+GOALS = {"top1_single_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou": ">= 0.5",
+         "median_iou_local": ">= 0.5", "median_holdout_ratio_effects": "<= 0.7"}
 
 
 def run(selected, folder: Path, workers: int) -> tuple[list[dict], float]:

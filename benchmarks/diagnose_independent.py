@@ -41,12 +41,13 @@ GOALS = {"top1_snr_ge_2": ">= 0.85", "false_naming_null": "<= 0.05", "median_iou
 
 
 def _iou(window, diagnosis) -> float | None:
-    """Overlap of the top mismatch window with the effect's window (None for a null)."""
+    """Overlap of the located window with the effect's window (None for a null): where the named
+    mechanism acts, or the top mismatch window where none is named."""
     if window is None:
         return None
-    if not diagnosis.mismatch:
+    top = diagnosis.effect or (diagnosis.mismatch[0] if diagnosis.mismatch else None)
+    if top is None:
         return 0.0
-    top = diagnosis.mismatch[0]
     overlap = max(0.0, min(window[1], top.t_end_s) - max(window[0], top.t_start_s))
     union = max(window[1], top.t_end_s) - min(window[0], top.t_start_s)
     return overlap / union if union > 0 else 0.0

@@ -61,6 +61,8 @@ def test_report_follows_the_documented_schema(hysteretic):
     assert {"params", "rmse_fit", "rmse_holdout"} <= set(report["baseline"])
     assert {"mechanism", "params", "rmse_fit", "rmse_holdout", "evidence", "accepted"} == set(report["candidates"][0])
     assert report["improved"]["mechanisms"] == ["hysteresis"]
+    # hysteresis acts at every reversal: over the whole recording
+    assert report["effect_window"]["t_start_s"] == 0.0 and report["effect_window"]["t_end_s"] > 5.5
     assert "hysteresis" in report["explanation"]
 
 

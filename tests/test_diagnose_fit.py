@@ -69,7 +69,9 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
     noise = np.random.default_rng(3).normal(0.0, 1.0, 4000)
     t = np.linspace(0.0, 1.0, noise.size)
     first = 6.0 * np.sin(2 * np.pi * 3 * t)  # removes 18 per sample of squared error
-    for amplitude, accepted in ((4.0, True), (1.5, False)):  # 8 (44 % of 18) and 1.1 (6 %) per sample
+    # 8 per sample (44 % of 18); 1.1 (6 %), but the single's held-out RMSE down by 31 %;
+    # 0.32 (2 %), 13 % of the single's RMSE: a clear win, too light for a second physics
+    for amplitude, accepted in ((4.0, True), (1.5, True), (0.8, False)):
         second = amplitude * np.cos(2 * np.pi * 5 * t)
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win

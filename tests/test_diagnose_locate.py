@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from bio2haptic.diagnose.locate import mismatch_windows, noise_model, periodic_line
+from bio2haptic.diagnose.locate import effect_window, mismatch_windows, noise_model, periodic_line
 
 
 def ar1_noise(n, rho, sigma, seed):
@@ -64,3 +64,16 @@ def test_periodic_line_is_rare_in_coloured_noise_and_found_when_present():
     tremor = ar1_noise(t.size, 0.9, 1.0, 200) + white.normal(0.0, 1.0, t.size) + 1.0 * np.sin(2 * np.pi * 6.0 * t)
     frequency, p_value, share = periodic_line(t, tremor)
     assert abs(frequency - 6.0) < 0.2 and p_value < 1e-6 and share > 0.05
+
+
+def test_a_mechanisms_window_spans_where_its_contribution_exceeds_a_tenth_of_its_peak():
+    t = np.arange(0.0, 100.0, 0.5)
+    drift = np.where(t >= 20.0, 1.0 - np.exp(-(t - 20.0) / 10.0), 0.0)  # a warm-up from 20 s to the end
+    residual = np.where(t >= 60.0, 1.0, 0.1)
+    phase = np.where(t < 50.0, "insertion", "hold")
+    window = effect_window(t, -drift, residual, phase)
+    assert window.t_start_s == t[drift > 0.1][0] and window.t_end_s == 99.5  # 1 - e^(-x) = 0.1 at x = 1.05 s
+    assert window.phase == "hold"
+    inside = t >= window.t_start_s
+    assert window.share_of_error == np.sum(residual[inside] ** 2) / np.sum(residual**2)
+    assert effect_window(t, np.where(t < 30.0, np.nan, 0.0), residual) is None  # it contributes nothing

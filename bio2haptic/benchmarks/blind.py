@@ -431,20 +431,23 @@ def case_result(case: BlindCase, window, report: dict) -> dict:
     -------
     dict
         ``kind``, ``answer`` (the truth), ``verdict``, ``snr``, ``correct``, ``iou`` (overlap of
-        the top mismatch window with the true one, for local mechanisms), ``holdout_ratio``
-        (improved over nominal held-out RMSE), ``seconds`` and ``seed``.
+        the located window with the true one: where the named mechanism acts, or the top
+        mismatch window where none is named), ``local`` (a mechanism confined to a window),
+        ``holdout_ratio`` (improved over nominal held-out RMSE), ``seconds`` and ``seed``.
     """
     iou = None
-    mismatch = report["mismatch"]
-    if window is not None and set(case.label) & LOCAL and mismatch:
-        top = mismatch[0]
-        overlap = max(0.0, min(window[1], top["t_end_s"]) - max(window[0], top["t_start_s"]))
-        union = max(window[1], top["t_end_s"]) - min(window[0], top["t_start_s"])
-        iou = overlap / union if union > 0 else 0.0
+    located = report.get("effect_window") or (report["mismatch"][0] if report["mismatch"] else None)
+    if window is not None:
+        iou = 0.0
+        if located is not None:
+            overlap = max(0.0, min(window[1], located["t_end_s"]) - max(window[0], located["t_start_s"]))
+            union = max(window[1], located["t_end_s"]) - min(window[0], located["t_start_s"])
+            iou = overlap / union if union > 0 else 0.0
     improved = report["improved"]
     ratio = improved["rmse_holdout"] / report["baseline"]["rmse_holdout"] if improved is not None else 1.0
     return {"kind": case.kind, "answer": case.answer, "verdict": report["verdict"], "snr": case.snr,
-            "correct": report["verdict"] == case.answer, "iou": iou, "holdout_ratio": ratio,
+            "correct": report["verdict"] == case.answer, "iou": iou, "local": bool(set(case.label) & LOCAL),
+            "holdout_ratio": ratio,
             "seconds": report["seconds"], "seed": case.seed}
 
 
@@ -455,6 +458,7 @@ def score(results: list[dict]) -> dict:
     nulls = [r for r in results if r["answer"] == "none"]
     effects = [r for r in results if r["answer"] not in ("none", "unexplained")]  # an improvement is possible
     ious = [r["iou"] for r in results if r["iou"] is not None]
+    local_ious = [r["iou"] for r in results if r["iou"] is not None and r["local"]]
     local = [r for r in results if r["answer"] in LOCAL]
 
     def share(items, test):
@@ -468,7 +472,8 @@ def score(results: list[dict]) -> dict:
         "null_correct": share(nulls, lambda r: r["correct"]),
         "pairs_correct": share([r for r in results if "+" in r["answer"]], lambda r: r["correct"]),
         "unexplained_correct": share([r for r in results if r["answer"] == "unexplained"], lambda r: r["correct"]),
-        "median_iou_local": float(np.median(ious)) if ious else float("nan"),
+        "median_iou": float(np.median(ious)) if ious else float("nan"),
+        "median_iou_local": float(np.median(local_ious)) if local_ious else float("nan"),
         "local_cases": len(local),
         "median_holdout_ratio_effects": float(np.median([r["holdout_ratio"] for r in effects])) if effects else 1.0,
         "max_seconds": max(r["seconds"] for r in results),

@@ -55,7 +55,7 @@ from kernel.validation import ParameterError
 
 from .contenders import polish, preferred
 from .fit import Model, Problem, free_parameters
-from .locate import mismatch_windows, noise_model, periodic_line
+from .locate import effect_window, mismatch_windows, noise_model, periodic_line
 from .quality import at_bounds, fit_quality  # noqa: F401  (fit_quality is public here too)
 from .recording import Recording, averaged
 from .results import Candidate, Window
@@ -68,7 +68,8 @@ MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out misma
 # kinds, docs/diagnosis.md "Every null of the own blind benchmark"), and twice it for a decisive win
 NULL_EVIDENCE_NATS = 33.7
 DECISIVE_NATS = 2.0 * NULL_EVIDENCE_NATS
-MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
+MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed ...
+MIN_SECOND_RMSE_GAIN = 0.25  # ... or a quarter of the single's held-out RMSE
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 CANDIDATE_EVALUATIONS = 60  # for each candidate and start
@@ -91,6 +92,8 @@ class Diagnosis:
         Every mechanism (and pair) tried, with its evidence [nats] and whether accepted.
     mismatch, remaining : list of Window
         Windows where the nominal model's (the final model's) residual stands out of its noise.
+    effect : Window or None
+        Where the named mechanism(s) act in the improved model (:func:`_effect`).
     explanation : str
         The plain-language summary.
     t_s, measured, phase : numpy.ndarray
@@ -120,6 +123,7 @@ class Diagnosis:
     recording: object = None  # the cleaned recording table (pandas), inputs included
     held_out: np.ndarray | None = None  # samples held out of the fits (None: a separate held-out recording)
     uncertainty: dict = field(default_factory=dict)  # standard errors of the fits (uncertainty.diagnosis_uncertainty)
+    effect: Window | None = None  # where the named mechanism(s) act (:func:`_effect`)
 
     def to_pandas(self):
         """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
@@ -236,24 +240,49 @@ def _switched_off(problem: Problem, reference: Model, model: Model) -> Model | N
     0.5 % and with it the puncture in a held-out block, and won 223 nats; over the same values
     without the drift it won 5.
     """
-    values = {name: value for name, value in model.values.items() if name in reference.values}
     try:
-        return problem.model_of(reference.mechanisms, values)
+        return problem.model_of(reference.mechanisms, _its_values(reference, model))
     except ParameterError:
         return None
+
+
+def _its_values(reference: Model, model: Model) -> dict:
+    """``model``'s fitted values of ``reference``'s parameters: ``model`` with its added mechanisms off."""
+    return {name: value for name, value in model.values.items() if name in reference.values}
+
+
+def _effect(problem: Problem, baseline: Model, improved: Model, phase) -> Window | None:
+    """Where the improved model's added mechanisms act: the span over which its prediction departs
+    from its own values with them off (:func:`~.locate.effect_window`). For an effect that acts
+    over the whole record (a drift, speed friction, a relaxing hold) the mismatch windows are
+    pieces of it, where the nominal refit could not absorb the effect."""
+    without = problem.simulate(_its_values(baseline, improved), baseline.mechanisms)
+    if without is None:
+        return None
+    contribution = improved.prediction - (improved.gain * without + improved.offset)
+    contribution = np.where(problem.recording.usable, contribution, np.nan)
+    return effect_window(problem.recording.table["t_s"].to_numpy(), contribution,
+                         problem.measured - baseline.prediction, phase)
 
 
 def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
     """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
 
     It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
-    first mechanism removed. A smaller gain is more likely the second mechanism bending
-    to the first one's form (a library law that differs from the true one) than physics.
+    first mechanism removed, or lower the single's held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`.
+    A smaller gain is more likely the second mechanism bending to the first one's form (a
+    library law that differs from the true one) than physics: independent needle 7123's false
+    membrane + drift lowered the membrane's held-out RMSE by 10 % (ratio 0.71 → 0.64). The
+    share alone is relative to the first mechanism, so the better the first fits, the harder a
+    second passes it: 7131's relaxation removed 14 % of what its membrane removed, and 33 % of
+    the membrane's held-out RMSE.
     """
     _, win = _clear_win(single, pair, noise)
     first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
     second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
-    return bool(win and second >= MIN_SECOND_SHARE * first)
+    weighty = (second >= MIN_SECOND_SHARE * first
+               or pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * single.rmse_holdout)
+    return bool(win and weighty)
 
 
 def _window_length(samples: int) -> int:
@@ -276,10 +305,22 @@ def _noise(models) -> tuple[float, float]:
     return noise_model(best.holdout_residual)
 
 
-def above_noise(model: Model) -> bool:
-    """Whether the held-out RMSE exceeds the residual's robust noise level by a clear margin."""
-    sigma, _ = noise_model(model.holdout_residual)
+def above_noise(model: Model, sigma: float | None = None) -> bool:
+    """Whether the held-out RMSE exceeds the noise level (default: the residual's robust one) by a clear margin."""
+    if sigma is None:
+        sigma, _ = noise_model(model.holdout_residual)
     return bool(model.rmse_holdout > (1.0 + MIN_IMPROVEMENT) * sigma)
+
+
+def noise_floor(models) -> float:
+    """The smallest robust noise level of the models' held-out residuals.
+
+    A broad misfit widens a residual's core and with it its robust level; a residual that
+    misses the signal only in a few windows keeps the noise's. Independent needle 7131
+    (membrane and relaxation): with the membrane the residual's level was 0.043 N, its RMSE
+    1.05 times that; with the relaxation alone the level was 0.020 N.
+    """
+    return min(noise_model(model.holdout_residual)[0] for model in models)
 
 
 def significant(windows) -> list:
@@ -439,7 +480,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         mismatch = _windows(problem, baseline, phase, regimes)
         quality, misfit, suggestion = fit_quality(subject, problem, baseline)
     improved = preferred(subject, accepted, nominal, EVIDENCE_NATS).model if fitted and accepted else None
-    if improved is not None and (significant(_windows(problem, improved, phase, regimes)) or above_noise(improved)):
+    if improved is not None and (significant(_windows(problem, improved, phase, regimes))
+                                 or above_noise(improved, noise_floor([baseline, *fitted]))):
         # forward selection: every other mechanism added to the best single, even one that
         # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
@@ -491,7 +533,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           time.perf_counter() - started, warnings,
                           quality, misfit, suggestion, recording.table,
                           None if problem.holdout is not None else problem.holdout_mask,
-                          diagnosis_uncertainty(problem, baseline, improved))
+                          diagnosis_uncertainty(problem, baseline, improved),
+                          None if improved is None else _effect(problem, baseline, improved, phase))
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 
@@ -546,6 +589,9 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         physics = " and ".join(named(subject, added).split("+")) + (f", in the form {form}" if form else "")
         parts.append(f"The missing physics is {physics} ({fitted}): with it the held-out RMSE falls to "
                      f"{d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the nominal model's).")
+        if d.effect is not None:
+            parts.append(f"{'They act' if len(added) > 1 else 'It acts'} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which holds "
+                         f"{100 * d.effect.share_of_error:.0f} % of the nominal model's squared error.")
         if d.remaining:
             parts.append("Some mismatch remains that the library does not remove.")
     elif d.verdict == "nominal_misfit":

@@ -89,6 +89,31 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
 
 
 
+EFFECT_LEVEL = 0.1  # a named mechanism acts where its contribution exceeds this share of its peak
+
+
+def effect_window(t_s, contribution, residual, phase=None) -> Window | None:
+    """Where a fitted mechanism acts: from the first to the last sample at which its contribution
+    to the prediction (``contribution``, the model with it minus the same values without it)
+    exceeds :data:`EFFECT_LEVEL` of its peak; None if it contributes nothing.
+
+    The window's share is that of ``residual``'s (the nominal refit's) squared error inside it.
+    """
+    size = np.abs(np.asarray(contribution, dtype=float))
+    size = np.where(np.isfinite(size), size, 0.0)
+    if not size.max(initial=0.0) > 0.0:
+        return None
+    active = np.flatnonzero(size > EFFECT_LEVEL * size.max())
+    start, end = int(active[0]), int(active[-1]) + 1
+    squared = np.where(np.isfinite(residual), residual, 0.0) ** 2
+    common = None
+    if phase is not None:
+        values, counts = np.unique(np.asarray(phase, dtype=object)[start:end].astype(str), return_counts=True)
+        common = str(values[np.argmax(counts)])
+    t = np.asarray(t_s, dtype=float)
+    return Window(float(t[start]), float(t[end - 1]), common, float(squared[start:end].sum() / (squared.sum() or 1.0)))
+
+
 LINE_NEIGHBOURS = 10  # ordinates on each side that set the local spectral level
 
 

@@ -142,6 +142,7 @@ def report_dict(d: Diagnosis, provenance: dict | None = None) -> dict:
         "verdict": d.verdict,
         "nominal_mechanisms": sorted(nominal),
         "mismatch": [window.as_dict() for window in d.mismatch],
+        "effect_window": None if d.effect is None else d.effect.as_dict(),  # where the named mechanism acts
         "baseline": {"params": _rounded(d.baseline.values), "offset": d.baseline.offset, "gain": d.baseline.gain,
                      "rmse_fit": d.baseline.rmse_fit, "rmse_holdout": d.baseline.rmse_holdout},
         "fit_quality": d.quality,
@@ -275,6 +276,9 @@ def draw_diagnosis(d: Diagnosis):
         for axis in (top, bottom):
             axis.axvspan(window.t_start_s, window.t_end_s, color="gold", alpha=0.3, lw=0,
                          label="mismatch window" if index == 0 and axis is bottom else None)
+    if d.effect is not None:  # the span of the named mechanism's fitted contribution
+        for edge, name in ((d.effect.t_start_s, f"where it acts ({label})"), (d.effect.t_end_s, None)):
+            bottom.axvline(edge, color="tab:red", ls="--", lw=1.0, label=name)
     colours = _phase_colours(d.phase)
     _shade_held_out(top, d, None)
     _phase_strip(top, d, colours)  # after the held-out shading, so the strip keeps its colours
