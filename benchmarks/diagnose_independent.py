@@ -1,7 +1,7 @@
 """The diagnosis on recordings its own models did not make: independent needle and infusion generators.
 
     python benchmarks/diagnose_independent.py [--kind needle|infusion] [--cases N] [--skip N] [--workers 2]
-                                              [--interleaved] [--save results.csv]
+                                              [--interleaved] [--unabsorbed] [--save results.csv]
 
 Both generators import nothing of the project; each writes nulls and concealed effects in
 other authors' forms, nominal parameters drawn over literature ranges, a second recording of
@@ -15,6 +15,8 @@ diagnosed against the base formulation; ``--kind infusion``: the method-of-lines
 (strain-dependent permeability, elastic cavity wall). Prints per case the verdict, then
 top-1 at SNR >= 2, false naming on nulls, the median IoU of the top mismatch window with the
 effect's window, the median held-out RMSE ratio of the effects, and the confusion table.
+``--unabsorbed`` also refits the nominal model to each effect's noise-free recordings and scores
+top-1 where at least 2 σ of the effect survive that refit (``unabsorbed_snr``).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import independent_needle
 from bio2haptic import atomic
 from bio2haptic.benchmarks.blind import LOCAL
 from bio2haptic.diagnose.engine import diagnose
+from bio2haptic.diagnose.fit import Problem
 from bio2haptic.diagnose.recording import check_recording
 from bio2haptic.diagnose.subjects import subject_for
 
@@ -65,24 +68,50 @@ def _outcome(case, diagnosis, snr, window) -> dict:
             "seconds": d.seconds}
 
 
-def run_needle(case: independent_needle.Case, interleaved: bool = False) -> dict:
+def unabsorbed_snr(generator, case, kind: str, nominal, interleaved: bool) -> float:
+    """The effect's SNR after a nominal refit of the noise-free recordings: the RMS of what the
+    refit leaves, on the recording and on the held-out one (or the held-out blocks), over the
+    noise σ. An effect that a change of the nominal parameters draws is invisible as physics at
+    any SNR measured before the refit; the own blind benchmark sets its SNR on this part."""
+    noisy, _, _, _ = generator.recordings(case)
+    clean, clean_held, _, _ = generator.recordings(case, noiseless=True)
+    column = {"needle": "F_N", "infusion": "p_Pa"}[kind]
+    sigma = float(np.std(noisy[column].to_numpy() - clean[column].to_numpy()))
+    recording = check_recording(clean, kind)
+    problem = Problem(subject_for(kind), recording, None if interleaved else check_recording(clean_held, kind))
+    fit = problem.fit(nominal, {})
+    left = (problem.measured - fit.prediction)[recording.usable]
+    if not interleaved:
+        left = np.concatenate([left, fit.holdout_residual])
+    return float(np.sqrt(np.mean(left**2)) / sigma)
+
+
+def run_needle(case: independent_needle.Case, interleaved: bool = False, unabsorbed: bool = False) -> dict:
     table, held, snr, window = independent_needle.recordings(case)
     holdout = None if interleaved else check_recording(held, "needle")
     d = diagnose(subject_for("needle"), check_recording(table, "needle"), holdout=holdout)
     measured = d.measured
     explained = 1.0 - np.sum((measured - d.baseline.prediction) ** 2) / np.sum((measured - measured.mean()) ** 2)
     refit = " ".join(f"{name}={value:.3g}" for name, value in sorted(d.baseline.values.items()))
-    return {**_outcome(case, d, snr, window), "tissue": case.insertion.tissue,
-            "explained_variance": float(explained), "peak_N": float(table.F_N.max()),
-            "baseline_peak_N": float(d.baseline.prediction.max()), "refit": refit}
+    out = {**_outcome(case, d, snr, window), "tissue": case.insertion.tissue,
+           "explained_variance": float(explained), "peak_N": float(table.F_N.max()),
+           "baseline_peak_N": float(d.baseline.prediction.max()), "refit": refit}
+    if unabsorbed and case.label:
+        out["snr_unabsorbed"] = unabsorbed_snr(independent_needle, case, "needle", subject_for("needle").base,
+                                               interleaved)
+    return out
 
 
-def run_infusion(case: independent_infusion.Case, interleaved: bool = False) -> dict:
+def run_infusion(case: independent_infusion.Case, interleaved: bool = False, unabsorbed: bool = False) -> dict:
     table, held, snr, window = independent_infusion.recordings(case)
     subject = subject_for("infusion")
     d = diagnose(subject, check_recording(table, "infusion"), nominal_mechanisms=subject.catalogue.nominal,
                  holdout=None if interleaved else check_recording(held, "infusion"))
-    return _outcome(case, d, snr, window)
+    out = _outcome(case, d, snr, window)
+    if unabsorbed and case.label:
+        out["snr_unabsorbed"] = unabsorbed_snr(independent_infusion, case, "infusion",
+                                               subject.catalogue.nominal, interleaved)
+    return out
 
 
 def scores(frame: pd.DataFrame) -> dict:
@@ -99,7 +128,15 @@ def scores(frame: pd.DataFrame) -> dict:
             # as the own blind benchmark scores it: the effects confined to a window
             "median_iou_local": effects[effects.answer.isin(LOCAL)].iou.median(),
             "median_holdout_ratio": effects.holdout_ratio.median(),
-            "median_seconds": frame.seconds.median()}
+            "median_seconds": frame.seconds.median(),
+            **(_unabsorbed_scores(effects) if "snr_unabsorbed" in frame else {})}
+
+
+def _unabsorbed_scores(effects: pd.DataFrame) -> dict:
+    """Top-1 where at least 2 σ of the effect survive a nominal refit of the noise-free recordings."""
+    survive = effects[effects.snr_unabsorbed >= 2.0]
+    return {"top1_unabsorbed_ge_2": survive.correct.mean(), "unabsorbed_ge_2_cases": len(survive),
+            "strong_but_absorbed": int(((effects.snr >= 2.0) & (effects.snr_unabsorbed < 2.0)).sum())}
 
 
 def report(frame: pd.DataFrame) -> None:
@@ -124,13 +161,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="worker processes of the local Dask cluster")
     parser.add_argument("--interleaved", action="store_true",
                         help="score on the recording's interleaved held-out blocks instead of the second recording")
+    parser.add_argument("--unabsorbed", action="store_true",
+                        help="also refit each effect's noise-free recordings and score top-1 where at least 2 noise "
+                             "sigma of the effect survive the refit (the own blind benchmark's SNR)")
     parser.add_argument("--save")
     args = parser.parse_args()
     generator = independent_needle if args.kind == "needle" else independent_infusion
     work = generator.case_set()[:args.cases][args.skip:]
     if not work:  # --cases counts from the list's start, --skip within those
         parser.error(f"no cases left: --skip {args.skip} leaves none of the first {args.cases} cases")
-    run = functools.partial(run_needle if args.kind == "needle" else run_infusion, interleaved=args.interleaved)
+    run = functools.partial(run_needle if args.kind == "needle" else run_infusion, interleaved=args.interleaved,
+                            unabsorbed=args.unabsorbed)
     started = time.perf_counter()
     results = []
     with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
@@ -139,8 +180,10 @@ def main() -> None:
             result = future.result()
             future.release()
             results.append(result)
+            after = f" (after refit {result['snr_unabsorbed']:.2f})" if "snr_unabsorbed" in result else ""
             print(f"{'ok  ' if result['correct'] else 'MISS'} seed {result['seed']} truth {result['answer']:<28} "
-                  f"verdict {result['verdict']:<34} snr {result['snr']:.2f}  {result['seconds']:.0f} s", flush=True)
+                  f"verdict {result['verdict']:<34} snr {result['snr']:.2f}{after}  {result['seconds']:.0f} s",
+                  flush=True)
             if args.kind == "needle":
                 print(f"     {result['tissue']}, explained {result['explained_variance']:.3f}, peak "
                       f"{result['peak_N']:.3g} N (refit {result['baseline_peak_N']:.3g} N); {result['candidates']}",

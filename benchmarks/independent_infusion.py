@@ -230,8 +230,12 @@ def program(case: Case, holdout: bool):
     return [0.0, case.on_s], [case.flow_m3_s, 0.0]
 
 
-def recordings(case: Case) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | None]:
-    """(recording, held-out recording, SNR measured on the recording, effect window [s] or None)."""
+def recordings(case: Case, noiseless: bool = False) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | None]:
+    """(recording, held-out recording, SNR measured on the recording, effect window [s] or None).
+
+    ``noiseless``: the same recordings without their noise (drawn all the same, so the effects
+    stay those of the noisy ones).
+    """
     rng = np.random.default_rng(case.seed + 1)
     t = np.arange(0.0, DURATION_S + DT_S / 2, DT_S)
     sigma = float(rng.uniform(*NOISE_SHARE)) * case.tissue.steady_tip_pressure_Pa(case.flow_m3_s)
@@ -241,7 +245,7 @@ def recordings(case: Case) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | N
         times, flows = program(case, holdout)
         affected = solve(case.tissue, case.effects, t, times, flows)
         noise = _noise(rng, t.size, sigma, rho)
-        measured = QUANTUM_PA * np.round((affected + noise) / QUANTUM_PA)
+        measured = affected if noiseless else QUANTUM_PA * np.round((affected + noise) / QUANTUM_PA)
         if not holdout:
             if case.label:
                 clean = solve(case.tissue, Effects(), t, times, flows)

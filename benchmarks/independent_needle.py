@@ -319,8 +319,12 @@ def scaled(case: Case, noise_sigma_N: float) -> Effects:
     return effects
 
 
-def recordings(case: Case) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | None]:
-    """(recording, held-out recording, SNR measured on the recording, effect window [s] or None)."""
+def recordings(case: Case, noiseless: bool = False) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | None]:
+    """(recording, held-out recording, SNR measured on the recording, effect window [s] or None).
+
+    ``noiseless``: the same recordings without their noise (drawn all the same, so the sensor
+    zeros and the effects stay those of the noisy ones).
+    """
     rng = np.random.default_rng(case.seed + 1)
     t, z, clean = _reading(case, Effects(), MAIN)
     sigma = float(rng.uniform(*NOISE_SHARE)) * float(np.max(np.abs(clean)))
@@ -339,7 +343,7 @@ def recordings(case: Case) -> tuple[pd.DataFrame, pd.DataFrame, float, tuple | N
         else:
             noise = _noise(rng, t.size, sigma)
         offset = rng.uniform(-0.05, 0.05) * float(np.max(np.abs(clean)))  # each recording its own sensor zero
-        tables.append(pd.DataFrame({"t_s": t, "z_m": z, "F_N": reading + noise + offset}))
+        tables.append(pd.DataFrame({"t_s": t, "z_m": z, "F_N": reading + (0.0 if noiseless else noise) + offset}))
     return tables[0], tables[1], snr, window
 
 

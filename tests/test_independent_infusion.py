@@ -93,3 +93,13 @@ def test_the_library_bulk_creep_is_the_generators_standard_linear_solid():
     effect = np.sqrt(np.mean((reference - clean) ** 2))
     assert effect > 100.0  # Pa: the creep is large here
     assert np.sqrt(np.mean((library - reference) ** 2)) < 0.03 * effect
+
+
+def test_the_noise_free_recordings_are_the_noisy_ones_without_their_noise_and_quantisation():
+    case = generator.case_set()[8]
+    noisy, _, snr, window = generator.recordings(case)
+    clean, _, clean_snr, clean_window = generator.recordings(case, noiseless=True)
+    assert (clean_snr, clean_window) == (snr, window)
+    noise = noisy.p_Pa.to_numpy() - clean.p_Pa.to_numpy()
+    assert np.std(noise) > 10 * generator.QUANTUM_PA  # the noise, not just its quantisation
+    assert not np.all(np.diff(clean.p_Pa.to_numpy() % 1.0) == 0.0)  # not quantised

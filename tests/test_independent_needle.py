@@ -165,3 +165,28 @@ def test_the_scores_localise_only_the_effects_confined_to_a_window(monkeypatch):
     result = scores(frame)
     assert result["median_iou_local"] == pytest.approx(0.7)
     assert result["median_iou"] == pytest.approx(0.31)
+
+
+def test_the_noise_free_recordings_are_the_noisy_ones_without_their_noise():
+    case = _one("sensor_drift", 4.0)
+    noisy, noisy_held, snr, window = generator.recordings(case)
+    clean, clean_held, clean_snr, clean_window = generator.recordings(case, noiseless=True)
+    assert (clean_snr, clean_window) == (snr, window)
+    _, _, _, sigma, _, _ = _effect(case)
+    assert np.std(noisy.F_N - clean.F_N) == pytest.approx(sigma, rel=1e-9)  # the sensor zero is kept
+    assert np.std(noisy_held.F_N - clean_held.F_N) == pytest.approx(sigma, rel=0.3)  # another draw, same level
+
+
+def test_top1_where_the_effect_survives_the_refit(monkeypatch):
+    monkeypatch.syspath_prepend(str(PATH.parent))
+    import pandas as pd
+    from diagnose_independent import scores
+    frame = pd.DataFrame({"answer": ["none", "tissue_relaxation", "tissue_relaxation", "sensor_drift"],
+                          "verdict": ["none", "unexplained", "tissue_relaxation", "sensor_drift"],
+                          "correct": [True, False, True, True], "snr": [float("nan"), 2.0, 4.0, 1.0],
+                          "snr_unabsorbed": [float("nan"), 0.8, 2.5, 3.0], "iou": [None, 0.0, 0.9, 0.9],
+                          "holdout_ratio": [1.0, 1.0, 0.7, 0.8], "seconds": [1.0] * 4})
+    result = scores(frame)
+    assert result["top1_snr_ge_2"] == pytest.approx(0.5)
+    assert result["top1_unabsorbed_ge_2"] == 1.0 and result["unabsorbed_ge_2_cases"] == 2
+    assert result["strong_but_absorbed"] == 1
