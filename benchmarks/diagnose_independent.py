@@ -22,6 +22,7 @@ top-1 where at least 2 σ of the effect survive that refit (``unabsorbed_snr``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import sys
 import time
@@ -69,21 +70,31 @@ def _outcome(case, diagnosis, snr, window) -> dict:
 
 
 def unabsorbed_snr(generator, case, kind: str, nominal, interleaved: bool) -> float:
-    """The effect's SNR after a nominal refit of the noise-free recordings: the RMS of what the
-    refit leaves, on the recording and on the held-out one (or the held-out blocks), over the
-    noise σ. An effect that a change of the nominal parameters draws is invisible as physics at
-    any SNR measured before the refit; the own blind benchmark sets its SNR on this part."""
+    """The effect's SNR after a nominal refit of the noise-free recordings.
+
+    What the refit leaves (RMS on the recording and on the held-out one, or its held-out
+    blocks) minus what it leaves on the same recordings without the effect (the nominal form's
+    own misfit of the generator's), in quadrature, over the noise σ. An effect that a change of
+    the nominal parameters draws is invisible as physics at any SNR measured before the refit;
+    the own blind benchmark sets its SNR on this part.
+    """
     noisy, _, _, _ = generator.recordings(case)
-    clean, clean_held, _, _ = generator.recordings(case, noiseless=True)
     column = {"needle": "F_N", "infusion": "p_Pa"}[kind]
-    sigma = float(np.std(noisy[column].to_numpy() - clean[column].to_numpy()))
-    recording = check_recording(clean, kind)
-    problem = Problem(subject_for(kind), recording, None if interleaved else check_recording(clean_held, kind))
-    fit = problem.fit(nominal, {})
-    left = (problem.measured - fit.prediction)[recording.usable]
-    if not interleaved:
-        left = np.concatenate([left, fit.holdout_residual])
-    return float(np.sqrt(np.mean(left**2)) / sigma)
+
+    def left_rms(which) -> tuple[float, np.ndarray]:
+        clean, clean_held, _, _ = generator.recordings(which, noiseless=True)
+        recording = check_recording(clean, kind)
+        problem = Problem(subject_for(kind), recording, None if interleaved else check_recording(clean_held, kind))
+        fit = problem.fit(nominal, {})
+        left = (problem.measured - fit.prediction)[recording.usable]
+        if not interleaved:
+            left = np.concatenate([left, fit.holdout_residual])
+        return float(np.mean(left**2)), clean[column].to_numpy()
+
+    with_effect, clean = left_rms(case)
+    without, _ = left_rms(dataclasses.replace(case, label=(), effects=generator.Effects()))
+    sigma = float(np.std(noisy[column].to_numpy() - clean))
+    return float(np.sqrt(max(with_effect - without, 0.0)) / sigma)
 
 
 def run_needle(case: independent_needle.Case, interleaved: bool = False, unabsorbed: bool = False) -> dict:
