@@ -34,7 +34,7 @@ from dask.distributed import Client, LocalCluster, as_completed
 import independent_infusion
 import independent_needle
 from bio2haptic import atomic
-from bio2haptic.benchmarks.blind import LOCAL
+from bio2haptic.benchmarks.blind import LOCAL, window_iou
 from bio2haptic.diagnose.engine import diagnose
 from bio2haptic.diagnose.fit import Problem
 from bio2haptic.diagnose.recording import check_recording
@@ -49,12 +49,8 @@ def _iou(window, diagnosis) -> float | None:
     mechanism acts, or the top mismatch window where none is named."""
     if window is None:
         return None
-    top = diagnosis.effect or (diagnosis.mismatch[0] if diagnosis.mismatch else None)
-    if top is None:
-        return 0.0
-    overlap = max(0.0, min(window[1], top.t_end_s) - max(window[0], top.t_start_s))
-    union = max(window[1], top.t_end_s) - min(window[0], top.t_start_s)
-    return overlap / union if union > 0 else 0.0
+    located = diagnosis.effect or (diagnosis.mismatch[0] if diagnosis.mismatch else None)
+    return window_iou(window, None if located is None else located.as_dict())
 
 
 def _outcome(case, diagnosis, snr, window) -> dict:
@@ -72,29 +68,35 @@ def _outcome(case, diagnosis, snr, window) -> dict:
 def unabsorbed_snr(generator, case, kind: str, nominal, interleaved: bool) -> float:
     """The effect's SNR after a nominal refit of the noise-free recordings.
 
-    What the refit leaves (RMS on the recording and on the held-out one, or its held-out
-    blocks) minus what it leaves on the same recordings without the effect (the nominal form's
-    own misfit of the generator's), in quadrature, over the noise σ. An effect that a change of
-    the nominal parameters draws is invisible as physics at any SNR measured before the refit;
-    the own blind benchmark sets its SNR on this part.
+    What the refit leaves (RMS over the usable samples of the recording and of the held-out one;
+    with ``interleaved``, of the one recording) minus what it leaves on the same recordings
+    without the effect (the nominal form's own misfit of the generator's), in quadrature, over
+    the noise σ. An effect that a change of the nominal parameters draws is invisible as physics
+    at any SNR measured before the refit. (The own blind benchmark also sets its SNR on the
+    unabsorbed part, there averaged where that part exceeds a tenth of its peak.)
     """
-    noisy, _, _, _ = generator.recordings(case)
+    noisy = generator.recordings(case)
     column = {"needle": "F_N", "infusion": "p_Pa"}[kind]
+    # the noisy recordings' usable samples for all: a noise-free hold at the peak reads as saturation
+    usable = [check_recording(table, kind).usable for table in noisy[:2]]
 
-    def left_rms(which) -> tuple[float, np.ndarray]:
+    def checked(table, mask):
+        return dataclasses.replace(check_recording(table, kind), usable=mask)
+
+    def mean_square_left(which) -> float:
         clean, clean_held, _, _ = generator.recordings(which, noiseless=True)
-        recording = check_recording(clean, kind)
-        problem = Problem(subject_for(kind), recording, None if interleaved else check_recording(clean_held, kind))
+        recording = checked(clean, usable[0])
+        problem = Problem(subject_for(kind), recording, None if interleaved else checked(clean_held, usable[1]))
         fit = problem.fit(nominal, {})
         left = (problem.measured - fit.prediction)[recording.usable]
         if not interleaved:
             left = np.concatenate([left, fit.holdout_residual])
-        return float(np.mean(left**2)), clean[column].to_numpy()
+        return float(np.mean(left**2))
 
-    with_effect, clean = left_rms(case)
-    without, _ = left_rms(dataclasses.replace(case, label=(), effects=generator.Effects()))
-    sigma = float(np.std(noisy[column].to_numpy() - clean))
-    return float(np.sqrt(max(with_effect - without, 0.0)) / sigma)
+    clean = generator.recordings(case, noiseless=True)[0]
+    sigma = float(np.std(noisy[0][column].to_numpy() - clean[column].to_numpy()))
+    without = mean_square_left(dataclasses.replace(case, label=(), effects=generator.Effects()))
+    return float(np.sqrt(max(mean_square_left(case) - without, 0.0)) / sigma)
 
 
 def run_needle(case: independent_needle.Case, interleaved: bool = False, unabsorbed: bool = False) -> dict:
@@ -136,8 +138,9 @@ def scores(frame: pd.DataFrame) -> dict:
             "effects_answered_none": int((effects.verdict == "none").sum()),
             "pairs_right": int(pairs.correct.sum()), "pair_cases": len(pairs),
             "median_iou": effects.iou.median(),
-            # as the own blind benchmark scores it: the effects confined to a window
-            "median_iou_local": effects[effects.answer.isin(LOCAL)].iou.median(),
+            # as the own blind benchmark scores it: the effects with a mechanism confined to a window
+            "median_iou_local": effects[effects.answer.map(lambda answer: bool(set(answer.split("+")) & LOCAL))
+                                        ].iou.median(),
             "median_holdout_ratio": effects.holdout_ratio.median(),
             "median_seconds": frame.seconds.median(),
             **(_unabsorbed_scores(effects) if "snr_unabsorbed" in frame else {})}

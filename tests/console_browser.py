@@ -63,9 +63,6 @@ def chromium():
         options.add_argument(argument)
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     driver.set_script_timeout(120)  # walking the page's shadow roots is slow on a loaded machine
-    # A renderer busy in a script never returns to let that timeout fire, and Selenium's HTTP
-    # client waits without limit by default: a test would hang rather than fail.
-    driver.command_executor.client_config.timeout = 180
     return driver
 
 

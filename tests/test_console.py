@@ -34,6 +34,9 @@ from console_browser import Page, chromium
 KEY = b"console-test-key-0123456789abcdef"
 ROOT = Path(__file__).resolve().parents[1]
 MIN_VARIANCE = 1e-3  # a blank (one-colour) screenshot has 0
+# Each test takes 10-90 s on a loaded machine; one that hangs (a browser that stops answering)
+# fails after this instead of holding the suite
+pytestmark = pytest.mark.timeout(400)
 STREAM_ATTEMPTS = 3  # streams tried: on a loaded machine one may end before the test presses STOP
 
 

@@ -76,6 +76,10 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
         assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
+    # of weight by its share alone: 0.5 per sample, 44 % of a first of 1.1; the single's RMSE down by 18 %
+    first, second = 1.5 * np.sin(2 * np.pi * 3 * t), 1.0 * np.cos(2 * np.pi * 5 * t)
+    baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
+    assert pair.rmse_holdout > 0.75 * single.rmse_holdout and _second_wins(baseline, single, pair, (1.0, 0.0))
 
 
 def test_a_candidate_that_fits_the_fitted_data_worse_never_wins():

@@ -1,6 +1,7 @@
 """Mismatch windows: found where an effect hides, absent in noise alone (white or coloured)."""
 
 import numpy as np
+import pytest
 
 from bio2haptic.diagnose.locate import effect_window, mismatch_windows, noise_model, periodic_line
 
@@ -75,5 +76,5 @@ def test_a_mechanisms_window_spans_where_its_contribution_exceeds_a_tenth_of_its
     assert window.t_start_s == t[drift > 0.1][0] and window.t_end_s == 99.5  # 1 - e^(-x) = 0.1 at x = 1.05 s
     assert window.phase == "hold"
     inside = t >= window.t_start_s
-    assert window.share_of_error == np.sum(residual[inside] ** 2) / np.sum(residual**2)
+    assert window.share_of_error == pytest.approx(np.sum(residual[inside] ** 2) / np.sum(residual**2))
     assert effect_window(t, np.where(t < 30.0, np.nan, 0.0), residual) is None  # it contributes nothing

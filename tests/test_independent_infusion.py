@@ -1,5 +1,6 @@
 """The independent infusion generator (benchmarks/independent_infusion.py): its own solver against closed forms."""
 
+import dataclasses
 import importlib.util
 import sys
 from pathlib import Path
@@ -102,4 +103,10 @@ def test_the_noise_free_recordings_are_the_noisy_ones_without_their_noise_and_qu
     assert (clean_snr, clean_window) == (snr, window)
     noise = noisy.p_Pa.to_numpy() - clean.p_Pa.to_numpy()
     assert np.std(noise) > 10 * generator.QUANTUM_PA  # the noise, not just its quantisation
-    assert not np.all(np.diff(clean.p_Pa.to_numpy() % 1.0) == 0.0)  # not quantised
+    assert np.any(clean.p_Pa.to_numpy() % generator.QUANTUM_PA != 0.0)  # not quantised
+    null = dataclasses.replace(case, label=(), effects=generator.Effects())
+    noisy_null, clean_null = generator.recordings(null)[0], generator.recordings(null, noiseless=True)[0]
+    # the same noise on both: the effect is kept whole, to within the quantisation
+    effect = (noisy.p_Pa - noisy_null.p_Pa).to_numpy()
+    assert np.abs((clean.p_Pa - clean_null.p_Pa).to_numpy() - effect).max() <= generator.QUANTUM_PA
+    assert np.abs(effect).max() > 100 * generator.QUANTUM_PA

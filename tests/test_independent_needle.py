@@ -172,9 +172,11 @@ def test_the_noise_free_recordings_are_the_noisy_ones_without_their_noise():
     noisy, noisy_held, snr, window = generator.recordings(case)
     clean, clean_held, clean_snr, clean_window = generator.recordings(case, noiseless=True)
     assert (clean_snr, clean_window) == (snr, window)
-    _, _, _, sigma, _, _ = _effect(case)
-    assert np.std(noisy.F_N - clean.F_N) == pytest.approx(sigma, rel=1e-9)  # the sensor zero is kept
+    _, _, effect, sigma, _, _ = _effect(case)
+    assert np.std(noisy.F_N - clean.F_N) == pytest.approx(sigma, rel=1e-9)
     assert np.std(noisy_held.F_N - clean_held.F_N) == pytest.approx(sigma, rel=0.3)  # another draw, same level
+    clean_null = generator.recordings(_null_of(case), noiseless=True)[0]
+    assert np.allclose(clean.F_N - clean_null.F_N, effect, rtol=0, atol=1e-12)  # the effect kept whole
 
 
 def test_top1_where_the_effect_survives_the_refit(monkeypatch):

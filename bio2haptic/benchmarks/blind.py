@@ -424,6 +424,16 @@ def run_case(case: BlindCase) -> dict:
     return case_result(case, window, report_dict(d))
 
 
+def window_iou(window: tuple, located: dict | None) -> float:
+    """Intersection over union of a true window (start, end) [s] and a located one
+    (``t_start_s``, ``t_end_s``; None: nothing located, 0)."""
+    if located is None:
+        return 0.0
+    overlap = max(0.0, min(window[1], located["t_end_s"]) - max(window[0], located["t_start_s"]))
+    union = max(window[1], located["t_end_s"]) - min(window[0], located["t_start_s"])
+    return overlap / union if union > 0 else 0.0
+
+
 def case_result(case: BlindCase, window, report: dict) -> dict:
     """A case's result from its diagnosis report (``report_dict`` or diagnose-batch's JSON) and its true window.
 
@@ -435,14 +445,8 @@ def case_result(case: BlindCase, window, report: dict) -> dict:
         mismatch window where none is named), ``local`` (a mechanism confined to a window),
         ``holdout_ratio`` (improved over nominal held-out RMSE), ``seconds`` and ``seed``.
     """
-    iou = None
     located = report.get("effect_window") or (report["mismatch"][0] if report["mismatch"] else None)
-    if window is not None:
-        iou = 0.0
-        if located is not None:
-            overlap = max(0.0, min(window[1], located["t_end_s"]) - max(window[0], located["t_start_s"]))
-            union = max(window[1], located["t_end_s"]) - min(window[0], located["t_start_s"])
-            iou = overlap / union if union > 0 else 0.0
+    iou = None if window is None else window_iou(window, located)
     improved = report["improved"]
     ratio = improved["rmse_holdout"] / report["baseline"]["rmse_holdout"] if improved is not None else 1.0
     return {"kind": case.kind, "answer": case.answer, "verdict": report["verdict"], "snr": case.snr,

@@ -27,9 +27,11 @@
    data better than the refit (a gain they keep is the nominal values'). The best winners are fitted
    further before they are compared, and a family's further form must beat the first
    forms by the evidence threshold (:mod:`.contenders`). When mismatch remains after the
-   best single mechanism, every other mechanism is added to it (forward selection); the
-   pair must win over the single by the same rule, and its second mechanism must remove at
-   least :data:`MIN_SECOND_SHARE` of the held-out squared error the first one removed.
+   best single mechanism (a significant window, or a held-out RMSE above the smallest
+   noise level of the fits, :func:`noise_floor`), every other mechanism is added to it
+   (forward selection); the pair must win over the single by the same rule, and its second
+   mechanism must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error the
+   first one removed, or lower the single's held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`.
 5. **Verdict**: the accepted mechanism(s) (where the refitted nominal model fails the
    fit-quality gate, :mod:`.quality`, only a mechanism with which the model passes it, else
    ``nominal_misfit``); ``none`` when the refitted nominal model
@@ -39,7 +41,8 @@
    periodic disturbance (a spectral line at the same frequency in the fitted and the
    held-out residual, :func:`.locate.periodic_line`), or a residual that a black-box
    regression on the recorded inputs (and, for the knob, harmonics of the rotor angle)
-   predicts on held-out data (:func:`input_locked`).
+   predicts on held-out data (:func:`input_locked`). Where a mechanism is named, the
+   span where it acts is reported too (:func:`_effect`).
 """
 
 from __future__ import annotations
@@ -261,8 +264,8 @@ def _effect(problem: Problem, baseline: Model, improved: Model, phase) -> Window
         return None
     contribution = improved.prediction - (improved.gain * without + improved.offset)
     contribution = np.where(problem.recording.usable, contribution, np.nan)
-    return effect_window(problem.recording.table["t_s"].to_numpy(), contribution,
-                         problem.measured - baseline.prediction, phase)
+    residual = np.where(problem.recording.usable, problem.measured - baseline.prediction, np.nan)
+    return effect_window(problem.recording.table["t_s"].to_numpy(), contribution, residual, phase)
 
 
 def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
@@ -320,7 +323,8 @@ def noise_floor(models) -> float:
     (membrane and relaxation): with the membrane the residual's level was 0.043 N, its RMSE
     1.05 times that; with the relaxation alone the level was 0.020 N.
     """
-    return min(noise_model(model.holdout_residual)[0] for model in models)
+    return min(noise_model(model.holdout_residual)[0] for model in models
+               if np.all(np.isfinite(model.holdout_residual)))  # a failed held-out simulation is inf
 
 
 def significant(windows) -> list:
@@ -590,8 +594,9 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         parts.append(f"The missing physics is {physics} ({fitted}): with it the held-out RMSE falls to "
                      f"{d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the nominal model's).")
         if d.effect is not None:
-            parts.append(f"{'They act' if len(added) > 1 else 'It acts'} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which holds "
-                         f"{100 * d.effect.share_of_error:.0f} % of the nominal model's squared error.")
+            acting = "They act" if len(added) > 1 else "It acts"
+            parts.append(f"{acting} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which "
+                         f"holds {100 * d.effect.share_of_error:.0f} % of the nominal model's squared error.")
         if d.remaining:
             parts.append("Some mismatch remains that the library does not remove.")
     elif d.verdict == "nominal_misfit":
