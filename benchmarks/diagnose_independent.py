@@ -13,8 +13,9 @@ recording before any refit (effect RMS over the noise σ).
 diagnosed against the base formulation; ``--kind infusion``: the method-of-lines generator
 (``benchmarks/independent_infusion.py``), diagnosed against the nominal formulation
 (strain-dependent permeability, elastic cavity wall). Prints per case the verdict, then
-top-1 at SNR >= 2, false naming on nulls, the median IoU of the top mismatch window with the
-effect's window, the median held-out RMSE ratio of the effects, and the confusion table.
+top-1 at SNR >= 2, false naming on nulls, the median IoU of the located window (where the named
+mechanism acts, else the top mismatch window) with the effect's window, the median held-out RMSE
+ratio of the effects, and the confusion table.
 ``--unabsorbed`` also refits the nominal model to each effect's noise-free recordings and scores
 top-1 where at least 2 σ of the effect survive that refit (``unabsorbed_snr``).
 """
