@@ -459,6 +459,9 @@ def test_blind_cases_through_a_manifest_score_as_they_do_in_process(tmp_path, sc
         through_batch, in_process = case_result(case, window, report), run_case(case)
         assert through_batch["verdict"] == in_process["verdict"]
         assert through_batch["holdout_ratio"] == pytest.approx(in_process["holdout_ratio"], rel=1e-12)
-        assert through_batch["iou"] == pytest.approx(in_process["iou"], rel=1e-12)  # the effect window kept
+        if in_process["iou"] is None:  # a null: no effect window to overlap
+            assert through_batch["iou"] is None
+        else:  # the effect window kept through the JSON report
+            assert through_batch["iou"] == pytest.approx(in_process["iou"], rel=1e-12)
     assert in_process["verdict"] == "field_lag" and in_process["holdout_ratio"] < 1.0
     assert in_process["iou"] > 0.5  # located where the field lag acts
