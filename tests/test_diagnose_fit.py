@@ -69,17 +69,16 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
     noise = np.random.default_rng(3).normal(0.0, 1.0, 4000)
     t = np.linspace(0.0, 1.0, noise.size)
     first = 6.0 * np.sin(2 * np.pi * 3 * t)  # removes 18 per sample of squared error
-    # 8 per sample (44 % of 18); 1.1 (6 %), but the single's held-out RMSE down by 31 %;
-    # 0.32 (2 %), 13 % of the single's RMSE: a clear win, too light for a second physics
-    for amplitude, accepted in ((4.0, True), (1.5, True), (0.8, False)):
+    # 8 per sample (44 % of 18); 1.1 (6 %), though the single's held-out RMSE falls by 31 %
+    for amplitude, accepted in ((4.0, True), (1.5, False)):
         second = amplitude * np.cos(2 * np.pi * 5 * t)
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
         assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
-    # of weight by its share alone: 0.5 per sample, 44 % of a first of 1.1; the single's RMSE down by 18 %
+    # of weight by its share: 0.5 per sample, 44 % of a first of 1.1, with the single's RMSE down by 18 %
     first, second = 1.5 * np.sin(2 * np.pi * 3 * t), 1.0 * np.cos(2 * np.pi * 5 * t)
     baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
-    assert pair.rmse_holdout > 0.75 * single.rmse_holdout and _second_wins(baseline, single, pair, (1.0, 0.0))
+    assert _second_wins(baseline, single, pair, (1.0, 0.0))
 
 
 def test_a_candidate_that_fits_the_fitted_data_worse_never_wins():

@@ -31,7 +31,7 @@
    noise level of the fits, :func:`noise_floor`), every other mechanism is added to it
    (forward selection); the pair must win over the single by the same rule, and its second
    mechanism must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error the
-   first one removed, or lower the single's held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`.
+   first one removed.
 5. **Verdict**: the accepted mechanism(s) (where the refitted nominal model fails the
    fit-quality gate, :mod:`.quality`, only a mechanism with which the model passes it, else
    ``nominal_misfit``); ``none`` when the refitted nominal model
@@ -71,8 +71,7 @@ MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out misma
 # kinds, docs/diagnosis.md "Every null of the own blind benchmark"), and twice it for a decisive win
 NULL_EVIDENCE_NATS = 33.7
 DECISIVE_NATS = 2.0 * NULL_EVIDENCE_NATS
-MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed ...
-MIN_SECOND_RMSE_GAIN = 0.25  # ... or a quarter of the single's held-out RMSE
+MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 CANDIDATE_EVALUATIONS = 60  # for each candidate and start
@@ -272,20 +271,18 @@ def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
     """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
 
     It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
-    first mechanism removed, or lower the single's held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`.
-    A smaller gain is more likely the second mechanism bending to the first one's form (a
-    library law that differs from the true one) than physics: independent needle 7123's false
-    membrane + drift lowered the membrane's held-out RMSE by 10 % (ratio 0.71 → 0.64). The
-    share alone is relative to the first mechanism, so the better the first fits, the harder a
-    second passes it: 7131's relaxation removed 14 % of what its membrane removed, and 33 % of
-    the membrane's held-out RMSE.
+    first mechanism removed. A smaller gain is more likely the second mechanism bending to the
+    first one's form (a library law that differs from the true one) than physics. The share is
+    relative to the first mechanism, so the better the first fits, the harder a second passes
+    it: independent needle 7131's true relaxation removed 14 % of what its membrane removed
+    (33 % of the membrane's held-out RMSE). A second rule that took a quarter of the single's
+    held-out RMSE instead named false pairs on the own blind infusion set: 1032 (drift; backflow
+    removed 18 %, 31 % of the RMSE) and 1028 (creep; line compliance 11 %, 56 %).
     """
     _, win = _clear_win(single, pair, noise)
     first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
     second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
-    weighty = (second >= MIN_SECOND_SHARE * first
-               or pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * single.rmse_holdout)
-    return bool(win and weighty)
+    return bool(win and second >= MIN_SECOND_SHARE * first)
 
 
 def _window_length(samples: int) -> int:
