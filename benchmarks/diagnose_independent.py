@@ -84,7 +84,8 @@ def unabsorbed_snr(generator, case, kind: str, nominal, interleaved: bool) -> fl
     def checked(table, mask):
         return dataclasses.replace(check_recording(table, kind), usable=mask)
 
-    def mean_square_left(which) -> float:
+    def mean_square_left(which) -> tuple[float, pd.DataFrame]:
+        """What the refit leaves on ``which``'s noise-free recordings, and its noise-free recording."""
         clean, clean_held, _, _ = generator.recordings(which, noiseless=True)
         recording = checked(clean, usable[0])
         problem = Problem(subject_for(kind), recording, None if interleaved else checked(clean_held, usable[1]))
@@ -92,12 +93,12 @@ def unabsorbed_snr(generator, case, kind: str, nominal, interleaved: bool) -> fl
         left = (problem.measured - fit.prediction)[recording.usable]
         if not interleaved:
             left = np.concatenate([left, fit.holdout_residual])
-        return float(np.mean(left**2))
+        return float(np.mean(left**2)), clean
 
-    clean = generator.recordings(case, noiseless=True)[0]
+    with_effect, clean = mean_square_left(case)
+    without, _ = mean_square_left(dataclasses.replace(case, label=(), effects=generator.Effects()))
     sigma = float(np.std(noisy[0][column].to_numpy() - clean[column].to_numpy()))
-    without = mean_square_left(dataclasses.replace(case, label=(), effects=generator.Effects()))
-    return float(np.sqrt(max(mean_square_left(case) - without, 0.0)) / sigma)
+    return float(np.sqrt(max(with_effect - without, 0.0)) / sigma)
 
 
 def run_needle(case: independent_needle.Case, interleaved: bool = False, unabsorbed: bool = False) -> dict:

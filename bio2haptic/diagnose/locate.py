@@ -79,12 +79,8 @@ def mismatch_windows(t_s, residual, *, phase=None, sigma: float | None = None, r
     total = float(squared.sum()) or 1.0
     found = []
     for start, end in merged:
-        labels = None if phase is None else np.asarray(phase, dtype=object)[start:end]
-        common = None
-        if labels is not None and labels.size:
-            values, counts_per = np.unique(labels.astype(str), return_counts=True)
-            common = str(values[np.argmax(counts_per)])
-        found.append(Window(float(t[start]), float(t[end - 1]), common, float(squared[start:end].sum() / total)))
+        found.append(Window(float(t[start]), float(t[end - 1]), _most_common(phase, start, end),
+                            float(squared[start:end].sum() / total)))
     return sorted(found, key=lambda item: -item.share_of_error)
 
 
@@ -106,12 +102,17 @@ def effect_window(t_s, contribution, residual, phase=None) -> Window | None:
     active = np.flatnonzero(size > EFFECT_LEVEL * size.max())
     start, end = int(active[0]), int(active[-1]) + 1
     squared = np.where(np.isfinite(residual), residual, 0.0) ** 2
-    common = None
-    if phase is not None:
-        values, counts = np.unique(np.asarray(phase, dtype=object)[start:end].astype(str), return_counts=True)
-        common = str(values[np.argmax(counts)])
     t = np.asarray(t_s, dtype=float)
-    return Window(float(t[start]), float(t[end - 1]), common, float(squared[start:end].sum() / (squared.sum() or 1.0)))
+    return Window(float(t[start]), float(t[end - 1]), _most_common(phase, start, end),
+                  float(squared[start:end].sum() / (squared.sum() or 1.0)))
+
+
+def _most_common(phase, start: int, end: int) -> str | None:
+    """The most common phase label of samples ``start:end`` (None without labels)."""
+    if phase is None or end <= start:
+        return None
+    values, counts = np.unique(np.asarray(phase, dtype=object)[start:end].astype(str), return_counts=True)
+    return str(values[np.argmax(counts)])
 
 
 LINE_NEIGHBOURS = 10  # ordinates on each side that set the local spectral level
