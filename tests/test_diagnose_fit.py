@@ -75,10 +75,25 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
         assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
+    # acting apart from the first, it is of weight if it lowers the RMSE it is given by a quarter:
+    # the single's (1.46 -> 1.0) yes; its own values' where those were already 1.2, no
+    assert _second_wins(baseline, single, pair, (1.0, 0.0), apart_rmse=single.rmse_holdout)
+    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart_rmse=1.2)
     # of weight by its share: 0.5 per sample, 44 % of a first of 1.1, with the single's RMSE down by 18 %
     first, second = 1.5 * np.sin(2 * np.pi * 3 * t), 1.0 * np.cos(2 * np.pi * 5 * t)
     baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
     assert _second_wins(baseline, single, pair, (1.0, 0.0))
+
+
+def test_a_second_mechanism_acts_apart_when_most_of_its_window_is_outside_the_first_ones():
+    from bio2haptic.diagnose.engine import mostly_outside
+    from bio2haptic.diagnose.results import Window
+    membrane, relaxation = Window(12.35, 12.75, "insertion", 0.7), Window(16.08, 24.29, "hold", 0.2)
+    assert mostly_outside(membrane, relaxation)  # independent needle 7131
+    assert not mostly_outside(relaxation, Window(16.0, 20.0, "hold", 0.1))  # inside it
+    assert not mostly_outside(Window(3.0, 1199.0, "ramp", 0.9), Window(2.0, 599.0, "ramp", 0.5))  # own blind 1028
+    assert mostly_outside(Window(0.0, 10.0, "a", 0.5), Window(5.0, 20.0, "b", 0.5))  # half inside
+    assert not mostly_outside(Window(0.0, 10.0, "a", 0.5), Window(4.0, 14.0, "b", 0.5))
 
 
 def test_a_candidate_that_fits_the_fitted_data_worse_never_wins():

@@ -135,14 +135,16 @@ def test_a_pairs_second_mechanism_must_earn_its_own_gain_too():
 def test_a_second_mechanism_is_tried_where_the_first_widened_the_residual_to_look_like_noise():
     """Independent case 7131 (membrane + relaxation, SNR 5.7): with the membrane, the held-out residual's
     robust level (0.043 N) took in the unmodelled relaxation, and its RMSE stood within 10 % of it, so no
-    pair was tried. Now it is; the relaxation lowers the membrane's held-out RMSE by a third but removes
-    only 14 % of what the membrane removed, short of the 25 % share, so the membrane is named alone."""
+    pair was tried. Now it is. The relaxation removes only 14 % of what the membrane removed, short of the
+    25 % share, but it acts in the hold, apart from the membrane, and lowers by more than a quarter the
+    held-out RMSE of the membrane and of its own values with it off."""
     case = next(case for case in generator.case_set() if case.seed == 7131)
-    table, held, _, _ = generator.recordings(case)
+    table, held, _, window = generator.recordings(case)
     d = diagnose(subject_for("needle"), check_recording(table, "needle"), holdout=check_recording(held, "needle"))
-    assert d.verdict == "extra_membrane"
-    pair = next(c for c in d.candidates if c.model.mechanisms - d.baseline.mechanisms
-                == {"extra_membrane", "tissue_relaxation"})
-    assert not pair.accepted and pair.model.rmse_holdout < 0.75 * d.improved.rmse_holdout
-    # where the membrane acts: its dimpling and rupture, inside the generator's 12.3-24.3 s
-    assert 12.0 < d.effect.t_start_s < d.effect.t_end_s < 14.0
+    assert d.verdict == "extra_membrane+tissue_relaxation"
+    single = next(c.model for c in d.candidates if c.model.mechanisms - d.baseline.mechanisms == {"extra_membrane"})
+    assert d.improved.rmse_holdout < 0.75 * single.rmse_holdout
+    # where the two act (the generator's window: its effects above a tenth of their peak, 12.3-24.3 s);
+    # the top mismatch window is the membrane's half second
+    assert (d.effect.t_start_s, d.effect.t_end_s) == pytest.approx(window, abs=0.2)
+    assert d.mismatch[0].t_end_s - d.mismatch[0].t_start_s < 1.0

@@ -31,7 +31,8 @@
    noise level of the fits, :func:`noise_floor`), every other mechanism is added to it
    (forward selection); the pair must win over the single by the same rule, and its second
    mechanism must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error the
-   first one removed.
+   first one removed, or, acting mostly outside the first one's effect window, lower the
+   held-out RMSE of the single, and of its own values without it, by :data:`MIN_SECOND_RMSE_GAIN`.
 5. **Verdict**: the accepted mechanism(s) (where the refitted nominal model fails the
    fit-quality gate, :mod:`.quality`, only a mechanism with which the model passes it, else
    ``nominal_misfit``); ``none`` when the refitted nominal model
@@ -71,7 +72,9 @@ MIN_LOCAL_GAIN = 0.3  # ... or 30 % less squared error inside the held-out misma
 # kinds, docs/diagnosis.md "Every null of the own blind benchmark"), and twice it for a decisive win
 NULL_EVIDENCE_NATS = 33.7
 DECISIVE_NATS = 2.0 * NULL_EVIDENCE_NATS
-MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed
+MIN_SECOND_SHARE = 0.25  # a pair's second mechanism removes at least a quarter of what the first removed ...
+MIN_SECOND_RMSE_GAIN = 0.25  # ... or, acting mostly where the first does not, a quarter of the single's RMSE
+MAX_SECOND_OVERLAP = 0.5  # "mostly": at most this fraction of the second's effect window inside the first's
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
 CANDIDATE_EVALUATIONS = 60  # for each candidate and start
@@ -267,22 +270,49 @@ def _effect(problem: Problem, baseline: Model, improved: Model, phase) -> Window
     return effect_window(problem.recording.table["t_s"].to_numpy(), contribution, residual, phase)
 
 
-def _second_wins(baseline: Model, single: Model, pair: Model, noise) -> bool:
+def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart_rmse: float | None = None) -> bool:
     """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
 
     It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
     first mechanism removed. A smaller gain is more likely the second mechanism bending to the
     first one's form (a library law that differs from the true one) than physics. The share is
     relative to the first mechanism, so the better the first fits, the harder a second passes
-    it: independent needle 7131's true relaxation removed 14 % of what its membrane removed
-    (33 % of the membrane's held-out RMSE). A second rule that took a quarter of the single's
-    held-out RMSE instead named false pairs on the own blind infusion set: 1032 (drift; backflow
-    removed 18 %, 31 % of the RMSE) and 1028 (creep; line compliance 11 %, 56 %).
+    it: independent needle 7131's true relaxation removed 14 % of what its membrane removed.
+
+    A second mechanism that acts mostly where the first does not cannot be bending to the
+    first one's residual: for it :func:`_apart_rmse` gives ``apart_rmse``, and it is also
+    accepted if it lowers that held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`. 7131: 0.67 of the
+    single's RMSE, 0.70 of its own values'. Without these conditions the RMSE rule named false
+    pairs on the own blind infusion set: 1028 (creep; line compliance removed 11 % of what the
+    creep removed, 56 % of its RMSE), acting over the same record as the creep, and 1032
+    (drift; backflow 18 %, 31 %), which contributed nothing of its own; 1032's line compliance
+    acts over the first 24 s, where the drift does not, but its 0.71 of the single's RMSE was
+    0.93 of its own values'.
     """
     _, win = _clear_win(single, pair, noise)
     first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
     second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
-    return bool(win and second >= MIN_SECOND_SHARE * first)
+    weighty = second >= MIN_SECOND_SHARE * first or (
+        apart_rmse is not None and pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * apart_rmse)
+    return bool(win and weighty)
+
+
+def _apart_rmse(problem: Problem, baseline: Model, single: Model, pair: Model, phase) -> float | None:
+    """For a pair's second mechanism that acts mostly outside the first one's effect window
+    (:func:`mostly_outside`), the held-out RMSE it must lower: the single's, or that of the
+    pair's own values with it off where those predict better (the gain must be its own, not
+    that of the shared parameters it moved); None for a second acting where the first does."""
+    first, second = _effect(problem, baseline, single, phase), _effect(problem, single, pair, phase)
+    if first is None or second is None or not mostly_outside(first, second):
+        return None
+    without = _switched_off(problem, single, pair)
+    return single.rmse_holdout if without is None else min(single.rmse_holdout, without.rmse_holdout)
+
+
+def mostly_outside(first: Window, second: Window) -> bool:
+    """Whether at most :data:`MAX_SECOND_OVERLAP` of window ``second`` lies inside ``first``."""
+    inside = max(0.0, min(first.t_end_s, second.t_end_s) - max(first.t_start_s, second.t_start_s))
+    return bool(inside <= MAX_SECOND_OVERLAP * (second.t_end_s - second.t_start_s))
 
 
 def _window_length(samples: int) -> int:
@@ -500,7 +530,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS,
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
-            wins = _second_wins(baseline, best_single, pair, noise)
+            wins = _second_wins(baseline, best_single, pair, noise,
+                                _apart_rmse(problem, baseline, best_single, pair, phase))
             off = _off(problem, best_single)
             if wins and off is not None:  # the second mechanism's own gain
                 wins = _earns_own(best_single, pair, off(pair), noise)
