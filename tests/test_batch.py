@@ -138,6 +138,7 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
 
     # a rerun reuses every up-to-date report and tries the broken file again
     before = {path.name: path.read_text() for path in (out / "reports").iterdir()}
+    before_git = json.loads(before["hysteretic.json"])["provenance"]["git"]
     assert main(command) == 1
     captured = capsys.readouterr()
     assert "diagnosed 0, reused 3, failed 1" in captured.out
@@ -147,6 +148,15 @@ def test_a_folder_is_diagnosed_into_reports_and_one_table_and_a_bad_file_is_a_ro
     assert (table.drop(index="broken.csv")["status"] == "reused").all()
     assert table.loc["lagging.csv", "verdict"] == "field_lag"  # the table is rebuilt from the reports
     assert table.loc["lagging.csv", "cpu_seconds"] == json.loads(before["lagging.json"])["batch"]["cpu_seconds"]
+
+    # a report that other code made (another commit) is diagnosed again
+    stale = json.loads(before["hysteretic.json"])
+    stale["provenance"]["git"] = {"commit": "0" * 40, "dirty": False}
+    (out / "reports" / "hysteretic.json").write_text(json.dumps(stale))
+    assert main(command) == 1
+    assert "diagnosed 1, reused 2, failed 1" in capsys.readouterr().out
+    assert json.loads((out / "reports" / "hysteretic.json").read_text())["provenance"]["git"] == before_git
+    assert _table(out).loc["hysteretic.csv", "status"] == "diagnosed"
 
     # a recording whose file changed is diagnosed again; a fixed file now gets its report
     _write_recording(recordings / "plain.csv", ("field_lag",), seed=7)

@@ -6,7 +6,8 @@ a worker as bytes, with the case file's bytes when the subject is a case: the wo
 bio2haptic, not this machine's files. Each worker is warmed up first (:mod:`.warmup`). Reports are written here as the results come back, each in one
 atomic step (:mod:`bio2haptic.atomic`), so a batch that is stopped keeps every report it
 finished. A rerun reuses a report whose recording and subject are unchanged (same sha256
-of the recording, of its held-out recording and of the case file, same kind or case) and diagnoses the
+of the recording, of its held-out recording and of the case file, same kind or case) and that the
+same code made (same package version and git commit, see :func:`_code`), and diagnoses the
 rest; a recording that cannot be diagnosed (a bad file) is a row with its error in the
 table and no report, so the next run tries it again.
 
@@ -32,6 +33,7 @@ from pathlib import Path
 import pandas as pd
 
 from bio2haptic import atomic, interrupts
+from bio2haptic.provenance import git_state, package_version
 from bio2haptic.cases import load_case
 from kernel.validation import ParameterError
 
@@ -164,17 +166,28 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
             "cpu_seconds": time.process_time() - cpu_started}
 
 
-def _reusable(path: Path, sha: str, holdout_sha: str | None, subject: dict) -> dict | None:
-    """The report at ``path`` if it diagnosed these recordings (sha256) against the same subject."""
+def _code() -> dict:
+    """Which code makes the reports: its package version and git state (:mod:`bio2haptic.provenance`).
+
+    A report from other code is diagnosed again: another commit may name another mechanism or
+    write fields the old report lacks. Two runs of a checkout with uncommitted changes look the
+    same (``dirty``), so after changing code without committing, use ``--force``.
+    """
+    return {"version": package_version(), "git": git_state()}
+
+
+def _reusable(path: Path, sha: str, holdout_sha: str | None, subject: dict, code: dict) -> dict | None:
+    """The report at ``path`` if the same ``code`` diagnosed these recordings (sha256) against the same subject."""
     try:
         report = json.loads(path.read_text(encoding="utf-8"))
+        made_by = {key: report["provenance"][key] for key in code}
         inputs = report["provenance"]["inputs"]
         recorded = inputs["recording"]["sha256"]
         held_out = (inputs.get("holdout") or {}).get("sha256")
         batch = report["batch"]
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    same = recorded == sha and held_out == holdout_sha
+    same = recorded == sha and held_out == holdout_sha and made_by == code
     same = same and all(batch.get(key) == subject[key] for key in ("kind", "case", "case_sha256"))
     return report if same else None
 
@@ -317,13 +330,14 @@ def diagnose_batch(source, out: str | Path, *, client, kind: str | None = None, 
                                  f"{report_path(out, job.recording)}; diagnose them in separate batches")
     rows: dict[Path, dict] = {}
     todo = []
+    code = _code()
     for job in jobs:
         try:
             sha, holdout_sha = _sha256(job.recording), _file_sha(job.holdout)
         except OSError as error:
             rows[job.recording] = _row(job, None, "failed", None, f"cannot read: {error.strerror}", 0.0, out)
             continue
-        report = None if force else _reusable(report_path(out, job.recording), sha, holdout_sha, job.subject)
+        report = None if force else _reusable(report_path(out, job.recording), sha, holdout_sha, job.subject, code)
         if report is None:
             todo.append(job)
         else:
