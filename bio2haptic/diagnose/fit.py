@@ -147,6 +147,21 @@ def late_scans(subject, prepared, values: dict) -> dict:
     return scans(prepared, values) if scans is not None else {}
 
 
+def refine_flags(scans: dict, late: dict) -> dict:
+    """Each scanned parameter → whether the least-squares refinement moves it after its scan.
+
+    ``scans`` and ``late`` are a subject's early and late grids (``{name or names: (options,
+    refine, ...)}``); an early scan's flag stands over a late one's (a membrane's depth stays
+    unrefined).
+    """
+    flags = {name: refine for key, (_, refine, *_) in scans.items()
+             for name in (key if isinstance(key, tuple) else (key,))}
+    for key, (_, refine) in late.items():
+        for name in key:
+            flags.setdefault(name, refine)
+    return flags
+
+
 class _Budget(Exception):
     """The fit used up its simulations; the best point so far is kept."""
 
@@ -219,14 +234,10 @@ class Problem:
         # a scan is over one parameter or a joint grid of several (a tuple of names)
         scans = {key: scan for key, scan in self.subject.scans(self.prepared).items()
                  if set(key if isinstance(key, tuple) else (key,)) <= names}
-        scanned = {name: refine for key, (_, refine, *_) in scans.items()
-                   for name in (key if isinstance(key, tuple) else (key,))}
         # late scans are tried from the refined fit (Subject.late_scans), then refined if marked so
-        late = {key: refine for key, (_, refine) in late_scans(self.subject, self.prepared, {}).items()
+        late = {key: scan for key, scan in late_scans(self.subject, self.prepared, {}).items()
                 if set(key) <= names and not set(key) & set(start)}
-        for key, refine in late.items():  # an early scan's flag stands (a membrane's depth stays unrefined)
-            for name in key:
-                scanned.setdefault(name, refine)
+        scanned = refine_flags(scans, late)
         smooth = [item for item in free if scanned.get(item.name, True)]
         fixed = {name: value for name, value in start.items() if name not in names}
         values = {item.name: float(np.clip(start.get(item.name, self.subject.initial(item.name)), item.low, item.high))

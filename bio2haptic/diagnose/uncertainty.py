@@ -18,7 +18,7 @@ import numpy as np
 
 from kernel.validation import ParameterError
 
-from .fit import FINITE_STEP, free_parameters, from_unit, late_scans, to_unit
+from .fit import FINITE_STEP, free_parameters, from_unit, late_scans, refine_flags, to_unit
 
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal distribution
 # A direction of J whose singular value is below RCOND of the largest is not fixed by the data:
@@ -96,13 +96,7 @@ def physical(item, value: float, se_unit: float) -> dict:
 
 def fitted_items(problem, model, held=()) -> list:
     """The parameters of ``model`` that its fit moved smoothly: not event scans, not switched off, not held."""
-    refined = {}
-    for key, (_, refine, *_) in problem.subject.scans(problem.prepared).items():
-        for name in key if isinstance(key, tuple) else (key,):
-            refined[name] = refine
-    for key, (_, refine) in late_scans(problem.subject, problem.prepared, {}).items():
-        for name in key:  # as in the fit: an early scan's flag stands
-            refined.setdefault(name, refine)
+    refined = refine_flags(problem.subject.scans(problem.prepared), late_scans(problem.subject, problem.prepared, {}))
     return [item for item in free_parameters(problem.subject, model.mechanisms)
             if refined.get(item.name, True) and item.name not in held
             and not (getattr(item, "vanish", False) and model.values.get(item.name, 1.0) == 0.0)]
