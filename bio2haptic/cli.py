@@ -407,7 +407,8 @@ def _diagnose(args: argparse.Namespace) -> None:
         print(f"mismatch        {window.span_text()}  {window.phase or '':<20} "
               f"{window.regime:<40} {100 * window.share_of_error:4.0f} % of the error")
     if d.effect is not None:
-        print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<20} {'(the named mechanism)':<40} "
+        named = "(the named mechanisms)" if "+" in d.verdict else "(the named mechanism)"
+        print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<20} {named:<40} "
               f"{100 * d.effect.share_of_error:4.0f} % of the error")
     names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms)) for model, _, _ in d.candidates]
     width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column

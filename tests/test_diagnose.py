@@ -79,6 +79,7 @@ def test_cli_writes_report_and_figure_and_refuses_bad_input(tmp_path, capsys):
     assert figure.stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "verdict         field_lag" in out
+    assert "acts over" in out and "(the named mechanism)" in out
     before = report.read_text()
     assert main(["diagnose", str(recording), "--kind", "damper", "--json", str(report)]) == 2  # no --force
     assert report.read_text() == before

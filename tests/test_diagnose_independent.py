@@ -148,3 +148,4 @@ def test_a_second_mechanism_is_tried_where_the_first_widened_the_residual_to_loo
     # the top mismatch window is the membrane's half second
     assert (d.effect.t_start_s, d.effect.t_end_s) == pytest.approx(window, abs=0.2)
     assert d.mismatch[0].t_end_s - d.mismatch[0].t_start_s < 1.0
+    assert "with them the held-out RMSE falls" in d.explanation and "They act over 12.35" in d.explanation

@@ -619,10 +619,12 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         ratio = d.improved.rmse_holdout / d.baseline.rmse_holdout
         form = forms(subject, added)
         physics = " and ".join(named(subject, added).split("+")) + (f", in the form {form}" if form else "")
-        parts.append(f"The missing physics is {physics} ({fitted}): with it the held-out RMSE falls to "
-                     f"{d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the nominal model's).")
+        several = len(added) > 1
+        parts.append(f"The missing physics is {physics} ({fitted}): with {'them' if several else 'it'} the "
+                     f"held-out RMSE falls to {d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the "
+                     "nominal model's).")
         if d.effect is not None:
-            acting = "They act" if len(added) > 1 else "It acts"
+            acting = "They act" if several else "It acts"
             parts.append(f"{acting} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which "
                          f"holds {100 * d.effect.share_of_error:.0f} % of the nominal model's squared error.")
         if d.remaining:
