@@ -149,3 +149,16 @@ def test_a_second_mechanism_is_tried_where_the_first_widened_the_residual_to_loo
     assert (d.effect.t_start_s, d.effect.t_end_s) == pytest.approx(window, abs=0.2)
     assert d.mismatch[0].t_end_s - d.mismatch[0].t_start_s < 1.0
     assert "with them the held-out RMSE falls" in d.explanation and "They act over 12.35" in d.explanation
+
+
+def test_a_mismatch_in_a_held_out_block_is_said_to_need_a_second_recording():
+    """Independent case 7123 (a second membrane, SNR 4) with blocks held out: the membrane lies in a held-out
+    block, so no fit on the other blocks can place it; the verdict says so and how to judge it."""
+    case = next(case for case in generator.case_set() if case.seed == 7123)
+    table, _, _, window = generator.recordings(case)
+    d = diagnose(subject_for("needle"), check_recording(table, "needle"))
+    assert d.verdict == "unexplained"
+    (warning,) = [w for w in d.warnings if "held-out block" in w]
+    assert "--holdout" in warning and "3.26-3.43 s" in warning
+    top = d.mismatch[0]
+    assert top.t_start_s <= window[0] and window[1] <= top.t_end_s

@@ -77,6 +77,7 @@ MIN_SECOND_RMSE_GAIN = 0.25  # ... or, acting mostly where the first does not, a
 MAX_SECOND_OVERLAP = 0.5  # "mostly": at most this fraction of the second's effect window inside the first's
 LINE_P = 1e-3  # a spectral line this unlikely under coloured noise is a periodic disturbance
 MIN_SHARE = 0.05  # mismatch windows carrying less of the error are not reported as significant
+HELD_OUT_ONLY = 0.8  # of a mismatch window's samples in held-out blocks: an event the fits never saw
 CANDIDATE_EVALUATIONS = 60  # for each candidate and start
 FAR_FACTOR = 2.0  # a refit that moves a parameter this far may be absorbing missing physics
 REFIT_ROUNDS = 2  # nominal refits from a winning candidate's values (see diagnose)
@@ -384,6 +385,28 @@ def _windows(problem: Problem, model: Model, phase, regimes) -> list:
     return labelled
 
 
+def _held_out_only(problem: Problem, mismatch) -> list:
+    """A warning when the largest significant mismatch window lies in the recording's held-out blocks.
+
+    If it is an event that happens once, no mechanism fitted on the other blocks can place it:
+    independent needle 7123 with blocks held out has its second membrane at 3.31-3.38 s, inside
+    the second of eight blocks, and the membrane fitted on the others sat at 4.5 mm instead of
+    14.2 mm (``unexplained``; with a second recording held out it is named). The held-out
+    blocks' residual is the larger, so of that set's 15 ``unexplained`` verdicts 14 carry it.
+    """
+    windows = significant(mismatch)
+    if problem.holdout is not None or not windows:
+        return []
+    top = max(windows, key=lambda window: window.share_of_error)
+    t = problem.recording.table["t_s"].to_numpy()
+    inside = (t >= top.t_start_s) & (t <= top.t_end_s) & problem.recording.usable
+    if not inside.any() or problem.holdout_mask[inside].mean() < HELD_OUT_ONLY:
+        return []
+    return [f"the largest mismatch, {top.span_text()} ({top.phase}), lies in a held-out block, where the fits saw "
+            "no data: if it is an event that happens once (a membrane, a rupture), no fit on the other blocks can "
+            "place it; a second recording held out (--holdout) can judge it"]
+
+
 def _moved_far(subject, values: dict) -> bool:
     """Whether a refit moved a (log-scaled) parameter by more than :data:`FAR_FACTOR`."""
     for item in subject.free_nominal:
@@ -560,6 +583,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         verdict = "unexplained"
     else:
         verdict = "none"
+    if verdict == "unexplained":
+        warnings.extend(_held_out_only(problem, mismatch))
     diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, warnings,
