@@ -77,8 +77,9 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
         assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
     # acting apart from the first, it is of weight if it lowers the RMSE it is given by a quarter:
     # the single's (1.46 -> 1.0) yes; its own values' where those were already 1.2, no
-    assert _second_wins(baseline, single, pair, (1.0, 0.0), apart_rmse=single.rmse_holdout)
-    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart_rmse=1.2)
+    assert _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: single.rmse_holdout)
+    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: 1.2)
+    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: None)  # it acts where the first does
     # of weight by its share: 0.5 per sample, 44 % of a first of 1.1, with the single's RMSE down by 18 %
     first, second = 1.5 * np.sin(2 * np.pi * 3 * t), 1.0 * np.cos(2 * np.pi * 5 * t)
     baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)

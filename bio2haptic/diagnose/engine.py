@@ -271,7 +271,7 @@ def _effect(problem: Problem, baseline: Model, improved: Model, phase) -> Window
     return effect_window(problem.recording.table["t_s"].to_numpy(), contribution, residual, phase)
 
 
-def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart_rmse: float | None = None) -> bool:
+def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart=None) -> bool:
     """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
 
     It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
@@ -281,8 +281,9 @@ def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart_rmse:
     it: independent needle 7131's true relaxation removed 14 % of what its membrane removed.
 
     A second mechanism that acts mostly where the first does not cannot be bending to the
-    first one's residual: for it :func:`_apart_rmse` gives ``apart_rmse``, and it is also
-    accepted if it lowers that held-out RMSE by :data:`MIN_SECOND_RMSE_GAIN`. 7131: 0.67 of the
+    first one's residual: for it ``apart()`` (:func:`_apart_rmse`, called only when the pair
+    could pass) gives a held-out RMSE, and it is also accepted if it lowers that by
+    :data:`MIN_SECOND_RMSE_GAIN`. 7131: 0.67 of the
     single's RMSE, 0.70 of its own values'. Without these conditions the RMSE rule named false
     pairs on the own blind infusion set: 1028 (creep; line compliance removed 11 % of what the
     creep removed, 56 % of its RMSE), acting over the same record as the creep, and 1032
@@ -293,9 +294,15 @@ def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart_rmse:
     _, win = _clear_win(single, pair, noise)
     first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
     second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
-    weighty = second >= MIN_SECOND_SHARE * first or (
-        apart_rmse is not None and pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * apart_rmse)
-    return bool(win and weighty)
+    if not win:
+        return False
+    if second >= MIN_SECOND_SHARE * first:
+        return True
+    # the RMSE apart is at most the single's: below a quarter of that, it cannot pass
+    if apart is None or pair.rmse_holdout > (1.0 - MIN_SECOND_RMSE_GAIN) * single.rmse_holdout:
+        return False
+    reference = apart()
+    return bool(reference is not None and pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * reference)
 
 
 def _apart_rmse(problem: Problem, baseline: Model, single: Model, pair: Model, phase) -> float | None:
@@ -554,7 +561,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
             wins = _second_wins(baseline, best_single, pair, noise,
-                                _apart_rmse(problem, baseline, best_single, pair, phase))
+                                functools.partial(_apart_rmse, problem, baseline, best_single, pair, phase))
             off = _off(problem, best_single)
             if wins and off is not None:  # the second mechanism's own gain
                 wins = _earns_own(best_single, pair, off(pair), noise)
