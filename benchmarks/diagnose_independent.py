@@ -56,7 +56,8 @@ def _iou(window, diagnosis) -> float | None:
 
 def _outcome(case, diagnosis, snr, window) -> dict:
     d = diagnosis
-    ratio = d.improved.rmse_holdout / d.baseline.rmse_holdout if d.improved is not None else 1.0
+    # a mechanism judged on every sample has no out-of-sample gain to show
+    ratio = d.improved.rmse_holdout / d.baseline.rmse_holdout if d.improved is not None and not d.every_sample else 1.0
     tried = sorted(d.candidates, key=lambda c: -c.evidence_nats)
     return {"answer": case.answer, "seed": case.seed, "verdict": d.verdict, "correct": d.verdict == case.answer,
             "snr": snr, "iou": _iou(window, d), "holdout_ratio": ratio, "baseline_holdout": d.baseline.rmse_holdout,

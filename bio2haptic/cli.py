@@ -410,7 +410,8 @@ def _diagnose(args: argparse.Namespace) -> None:
         named = "(the named mechanisms)" if "+" in d.verdict else "(the named mechanism)"
         print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<20} {named:<40} "
               f"{100 * d.effect.share_of_error:4.0f} % of the error")
-    names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms)) for model, _, _ in d.candidates]
+    names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms))
+             + (" (every sample)" if d.every_sample and model is d.improved else "") for model, _, _ in d.candidates]
     width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column
     print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
     for name, (model, evidence, accepted) in zip(names, d.candidates):

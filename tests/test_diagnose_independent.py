@@ -12,6 +12,7 @@ import pytest
 from bio2haptic.cli import main
 from bio2haptic.diagnose.engine import Problem, diagnose, fit_quality
 from bio2haptic.diagnose.recording import check_recording
+from bio2haptic.diagnose.report import report_dict
 from bio2haptic.diagnose.subjects import subject_for
 
 _spec = importlib.util.spec_from_file_location(
@@ -151,14 +152,27 @@ def test_a_second_mechanism_is_tried_where_the_first_widened_the_residual_to_loo
     assert "with them the held-out RMSE falls" in d.explanation and "They act over 12.35" in d.explanation
 
 
-def test_a_mismatch_in_a_held_out_block_is_said_to_need_a_second_recording():
+def test_a_membrane_in_a_held_out_block_is_judged_on_every_sample():
     """Independent case 7123 (a second membrane, SNR 4) with blocks held out: the membrane lies in a held-out
-    block, so no fit on the other blocks can place it; the verdict says so and how to judge it."""
+    block, so no fit on the other blocks can place it. Fitted and judged on every sample it is named, and
+    the diagnosis says its held-out RMSE is no check."""
     case = next(case for case in generator.case_set() if case.seed == 7123)
     table, _, _, window = generator.recordings(case)
     d = diagnose(subject_for("needle"), check_recording(table, "needle"))
-    assert d.verdict == "unexplained"
-    (warning,) = [w for w in d.warnings if "held-out block" in w]
-    assert "--holdout" in warning and "3.26-3.43 s" in warning
-    top = d.mismatch[0]
-    assert top.t_start_s <= window[0] and window[1] <= top.t_end_s
+    assert d.verdict == "extra_membrane" and d.every_sample
+    assert (d.effect.t_start_s, d.effect.t_end_s) == pytest.approx(window, abs=0.05)
+    assert "judged on every sample" in d.explanation and "not a check" in d.explanation
+    assert report_dict(d)["every_sample"] is True
+
+
+def test_a_mismatch_in_a_held_out_block_is_said_to_need_a_second_recording():
+    """Independent cases with blocks held out whose largest mismatch lies in a held-out block and is no
+    membrane: null 7108 (its fitted membrane gave 12 nats over every sample) and drift 7129. They stay
+    unexplained, and the verdict says how to judge them."""
+    for seed in (7108, 7129):
+        case = next(case for case in generator.case_set() if case.seed == seed)
+        table, _, _, _ = generator.recordings(case)
+        d = diagnose(subject_for("needle"), check_recording(table, "needle"))
+        assert d.verdict == "unexplained" and not d.every_sample
+        (warning,) = [w for w in d.warnings if "held-out block" in w]
+        assert "--holdout" in warning

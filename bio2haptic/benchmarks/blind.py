@@ -448,7 +448,8 @@ def case_result(case: BlindCase, window, report: dict) -> dict:
     located = report.get("effect_window") or (report["mismatch"][0] if report["mismatch"] else None)
     iou = None if window is None else window_iou(window, located)
     improved = report["improved"]
-    ratio = improved["rmse_holdout"] / report["baseline"]["rmse_holdout"] if improved is not None else 1.0
+    ratio = (improved["rmse_holdout"] / report["baseline"]["rmse_holdout"]
+             if improved is not None and not report.get("every_sample") else 1.0)  # every sample: no check
     return {"kind": case.kind, "answer": case.answer, "verdict": report["verdict"], "snr": case.snr,
             "correct": report["verdict"] == case.answer, "iou": iou, "local": bool(set(case.label) & LOCAL),
             "holdout_ratio": ratio,

@@ -58,7 +58,7 @@ import numpy as np
 from kernel.validation import ParameterError
 
 from .contenders import polish, preferred
-from .fit import Model, Problem, free_parameters
+from .fit import NOMINAL_EVALUATIONS, Model, Problem, free_parameters
 from .locate import effect_window, mismatch_windows, noise_model, periodic_line
 from .quality import at_bounds, fit_quality  # noqa: F401  (fit_quality is public here too)
 from .recording import Recording, averaged
@@ -130,6 +130,7 @@ class Diagnosis:
     held_out: np.ndarray | None = None  # samples held out of the fits (None: a separate held-out recording)
     uncertainty: dict = field(default_factory=dict)  # standard errors of the fits (uncertainty.diagnosis_uncertainty)
     effect: Window | None = None  # where the named mechanism(s) act (:func:`_effect`)
+    every_sample: bool = False  # the improved model was fitted and judged on every sample (:func:`_seen_once`)
 
     def to_pandas(self):
         """Per sample: time, phase, the recording, the refitted nominal model and the improved one (if any)."""
@@ -414,6 +415,45 @@ def _held_out_only(problem: Problem, mismatch) -> list:
             "place it; a second recording held out (--holdout) can judge it"]
 
 
+def _seen_once(problem: Problem, baseline: Model, phase, say) -> Candidate | None:
+    """A one-time event (``subject.one_time_events``) in the held-out blocks, judged on every sample.
+
+    Without a second recording no fit on the fitted blocks can place an event that happens once
+    in a held-out block, and no held-out block can check one fitted there. So the nominal model
+    and the mechanism are both fitted on every usable sample, and the mechanism is accepted if
+    its event acts where the blocked fits saw no data (at least :data:`HELD_OUT_ONLY` of its
+    effect window in held-out blocks), with :data:`DECISIVE_NATS` of evidence over every sample
+    and a :data:`MIN_IMPROVEMENT` lower RMSE there. Measured on the single recordings of both
+    needle sets (docs/diagnosis.md, "A mismatch in a held-out block"): it names independent
+    7122 and 7123 and own blind 1069, and nothing falsely; without the window's condition it
+    named speed friction 1061 and 1062 as membranes (their fitted membranes act over 8.5 s,
+    half in held-out blocks).
+    """
+    every = problem.recording.usable
+    nominal = problem.fit_every_sample(baseline.mechanisms, baseline.values,
+                                       getattr(problem.subject, "nominal_evaluations", NOMINAL_EVALUATIONS))
+    nominal_residual = (problem.measured - nominal.prediction)[every]
+    sigma, rho = noise_model(nominal_residual)
+    variance = max(sigma, 1e-12) ** 2 * (1.0 + rho) / (1.0 - rho)
+    best = None
+    for mechanism in getattr(problem.subject, "one_time_events", ()):
+        say(f"trying {mechanism} on every sample")
+        model = problem.fit_every_sample(nominal.mechanisms | {mechanism}, nominal.values, CANDIDATE_EVALUATIONS,
+                                         hold=True)
+        residual = (problem.measured - model.prediction)[every]
+        evidence = float((np.sum(nominal_residual**2) - np.sum(residual**2)) / (2.0 * variance))
+        lower = np.sqrt(np.mean(residual**2)) <= (1.0 - MIN_IMPROVEMENT) * np.sqrt(np.mean(nominal_residual**2))
+        say(f"{mechanism} on every sample: {evidence:.1f} nats")
+        window = _effect(problem, nominal, model, phase)
+        if window is None or not lower or evidence < DECISIVE_NATS:
+            continue
+        t = problem.recording.table["t_s"].to_numpy()
+        inside = (t >= window.t_start_s) & (t <= window.t_end_s) & every
+        if problem.holdout_mask[inside].mean() >= HELD_OUT_ONLY and (best is None or evidence > best.evidence_nats):
+            best = Candidate(model, evidence, True)
+    return best
+
+
 def _moved_far(subject, values: dict) -> bool:
     """Whether a refit moved a (log-scaled) parameter by more than :data:`FAR_FACTOR`."""
     for item in subject.free_nominal:
@@ -569,6 +609,12 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
             candidates.append(judged)
             if judged.accepted and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
+    every_sample = False
+    if improved is None and problem.holdout is None and not misfit and significant(mismatch):
+        once = _seen_once(problem, baseline, phase, say)
+        if once is not None:
+            candidates.append(once)
+            improved, every_sample = once.model, True
     final = improved or baseline
     remaining = significant(_windows(problem, final, phase, regimes))
     line = _periodic(problem, baseline)
@@ -598,7 +644,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           quality, misfit, suggestion, recording.table,
                           None if problem.holdout is not None else problem.holdout_mask,
                           diagnosis_uncertainty(problem, baseline, improved),
-                          None if improved is None else _effect(problem, baseline, improved, phase))
+                          None if improved is None else _effect(problem, baseline, improved, phase), every_sample)
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
 
 
@@ -652,9 +698,15 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         form = forms(subject, added)
         physics = " and ".join(named(subject, added).split("+")) + (f", in the form {form}" if form else "")
         several = len(added) > 1
-        parts.append(f"The missing physics is {physics} ({fitted}): with {'them' if several else 'it'} the "
-                     f"held-out RMSE falls to {d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the "
-                     "nominal model's).")
+        if d.every_sample:
+            evidence = next(c.evidence_nats for c in d.candidates if c.model is d.improved)
+            parts.append(f"The missing physics is {physics} ({fitted}). Its event lies in a held-out block, where "
+                         "the fits on the other blocks saw no data, so it was fitted and judged on every sample "
+                         f"({evidence:.0f} nats): its held-out RMSE is not a check.")
+        else:
+            parts.append(f"The missing physics is {physics} ({fitted}): with {'them' if several else 'it'} the "
+                         f"held-out RMSE falls to {d.improved.rmse_holdout:.4g} {unit} ({100 * ratio:.0f} % of the "
+                         "nominal model's).")
         if d.effect is not None:
             acting = "They act" if several else "It acts"
             parts.append(f"{acting} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which "

@@ -225,6 +225,11 @@ class Problem:
             return self._fit(mechanisms, shaped.values, max_evaluations - first, True, self.fit_mask)
         return self._fit(mechanisms, start, max_evaluations, hold, self.fit_mask)
 
+    def fit_every_sample(self, mechanisms, start: dict, max_evaluations: int, hold: bool = False) -> Model:
+        """:meth:`fit` on every usable sample, held-out blocks included (the Model's held-out RMSE is then
+        not out of sample)."""
+        return self._fit(mechanisms, start, max_evaluations, hold, self.recording.usable)
+
     def _fit(self, mechanisms, start: dict, max_evaluations: int, hold: bool, mask) -> Model:
         total = max_evaluations
         free = free_parameters(self.subject, mechanisms)

@@ -149,6 +149,7 @@ def report_dict(d: Diagnosis, provenance: dict | None = None) -> dict:
         "misfit": {"reasons": d.misfit, "suggestion": d.suggestion} if d.misfit else None,
         "candidates": candidates,
         "improved": None if d.improved is None else _model_entry(d.improved, nominal),
+        "every_sample": d.every_sample,  # improved fitted and judged on every sample: its held-out RMSE is no check
         "standard_errors": d.uncertainty,  # per fit: sigma, dof and each parameter's error (uncertainty.py)
         "explanation": d.explanation,
         "warnings": d.warnings,

@@ -385,6 +385,7 @@ class NeedleSubject(Subject):
     nominal_evaluations = 160
     starts = 2  # local refinements from the best points of the event scan
     events_from_all = True  # a puncture in a held-out block still places the events (see Problem.fit)
+    one_time_events = ("extra_membrane",)  # judged on every sample when it lies in a held-out block (engine)
     # a candidate's fit may move such a puncture by a sample: it must also beat its values without it (engine)
     ablated_reference = True
     # the recorded force span [N] a tissue within the refit's ranges may give: a rupture force's range
