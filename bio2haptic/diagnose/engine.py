@@ -148,10 +148,15 @@ def evidence_nats(reference: Model, candidate: Model, noise: tuple[float, float]
     """Held-out log-likelihood ratio [nats] of ``candidate`` over ``reference`` under AR(1) noise (σ, ρ)."""
     if not np.all(np.isfinite(candidate.holdout_residual)):
         return -np.inf
+    return _nats(reference.holdout_residual, candidate.holdout_residual, noise)
+
+
+def _nats(reference_residual, candidate_residual, noise: tuple[float, float]) -> float:
+    """Log-likelihood ratio [nats] of two residuals under AR(1) noise (σ, ρ): the squared-error
+    gain over twice the variance of a sum of correlated samples, σ²(1 + ρ)/(1 − ρ) each."""
     sigma, rho = noise
     variance = max(sigma, 1e-12) ** 2 * (1.0 + rho) / (1.0 - rho)
-    gain = np.sum(reference.holdout_residual**2) - np.sum(candidate.holdout_residual**2)
-    return float(gain / (2.0 * variance))
+    return float((np.sum(reference_residual**2) - np.sum(candidate_residual**2)) / (2.0 * variance))
 
 
 def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[float, bool]:
@@ -406,13 +411,18 @@ def _held_out_only(problem: Problem, mismatch) -> list:
     if problem.holdout is not None or not windows:
         return []
     top = max(windows, key=lambda window: window.share_of_error)
-    t = problem.recording.table["t_s"].to_numpy()
-    inside = (t >= top.t_start_s) & (t <= top.t_end_s) & problem.recording.usable
-    if not inside.any() or problem.holdout_mask[inside].mean() < HELD_OUT_ONLY:
+    if _held_out_share(problem, top) < HELD_OUT_ONLY:
         return []
     return [f"the largest mismatch, {top.span_text()} ({top.phase}), lies in a held-out block, where the fits saw "
             "no data: if it is an event that happens once (a membrane, a rupture), no fit on the other blocks can "
             "place it; a second recording held out (--holdout) can judge it"]
+
+
+def _held_out_share(problem: Problem, window: Window) -> float:
+    """The share of a window's usable samples that lie in the recording's held-out blocks (0 if none)."""
+    t = problem.recording.table["t_s"].to_numpy()
+    inside = (t >= window.t_start_s) & (t <= window.t_end_s) & problem.recording.usable
+    return float(problem.holdout_mask[inside].mean()) if inside.any() else 0.0
 
 
 def _seen_once(problem: Problem, baseline: Model, phase, say) -> Candidate | None:
@@ -433,23 +443,20 @@ def _seen_once(problem: Problem, baseline: Model, phase, say) -> Candidate | Non
     nominal = problem.fit_every_sample(baseline.mechanisms, baseline.values,
                                        getattr(problem.subject, "nominal_evaluations", NOMINAL_EVALUATIONS))
     nominal_residual = (problem.measured - nominal.prediction)[every]
-    sigma, rho = noise_model(nominal_residual)
-    variance = max(sigma, 1e-12) ** 2 * (1.0 + rho) / (1.0 - rho)
+    noise = noise_model(nominal_residual)
     best = None
     for mechanism in getattr(problem.subject, "one_time_events", ()):
         say(f"trying {mechanism} on every sample")
         model = problem.fit_every_sample(nominal.mechanisms | {mechanism}, nominal.values, CANDIDATE_EVALUATIONS,
                                          hold=True)
         residual = (problem.measured - model.prediction)[every]
-        evidence = float((np.sum(nominal_residual**2) - np.sum(residual**2)) / (2.0 * variance))
+        evidence = _nats(nominal_residual, residual, noise)
         lower = np.sqrt(np.mean(residual**2)) <= (1.0 - MIN_IMPROVEMENT) * np.sqrt(np.mean(nominal_residual**2))
         say(f"{mechanism} on every sample: {evidence:.1f} nats")
         window = _effect(problem, nominal, model, phase)
         if window is None or not lower or evidence < DECISIVE_NATS:
             continue
-        t = problem.recording.table["t_s"].to_numpy()
-        inside = (t >= window.t_start_s) & (t <= window.t_end_s) & every
-        if problem.holdout_mask[inside].mean() >= HELD_OUT_ONLY and (best is None or evidence > best.evidence_nats):
+        if _held_out_share(problem, window) >= HELD_OUT_ONLY and (best is None or evidence > best.evidence_nats):
             best = Candidate(model, evidence, True)
     return best
 
