@@ -43,7 +43,10 @@
    held-out residual, :func:`.locate.periodic_line`), or a residual that a black-box
    regression on the recorded inputs (and, for the knob, harmonics of the rotor angle)
    predicts on held-out data (:func:`input_locked`). Where a mechanism is named, the
-   span where it acts is reported too (:func:`_effect`).
+   span where it acts is reported too (:func:`_effect`). Without a second recording, a
+   one-time event (a needle's second membrane) in a held-out block, which no fit on the other
+   blocks can place, is fitted and judged on every sample before any of these
+   (:func:`_seen_once`).
 """
 
 from __future__ import annotations
