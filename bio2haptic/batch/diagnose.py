@@ -33,8 +33,8 @@ from pathlib import Path
 import pandas as pd
 
 from bio2haptic import atomic, interrupts
-from bio2haptic.provenance import git_state, package_version
 from bio2haptic.cases import load_case
+from bio2haptic.provenance import git_state, package_version, provenance
 from kernel.validation import ParameterError
 
 from ..progress import Progress
@@ -143,7 +143,6 @@ def diagnose_bytes(name: str, data: bytes, *, kind: str | None, case: tuple[str,
     """
     from bio2haptic.diagnose.report import report_dict, run_diagnosis
     from bio2haptic.tissue import case_parameters
-    from bio2haptic.provenance import provenance
 
     started, cpu_started = time.perf_counter(), time.process_time()
     with tempfile.TemporaryDirectory(prefix="bio2haptic-batch-") as folder:

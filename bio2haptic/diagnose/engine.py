@@ -404,11 +404,11 @@ def _windows(problem: Problem, model: Model, phase, regimes) -> list:
 def _held_out_only(problem: Problem, mismatch) -> list:
     """A warning when the largest significant mismatch window lies in the recording's held-out blocks.
 
-    If it is an event that happens once, no mechanism fitted on the other blocks can place it:
-    independent needle 7123 with blocks held out has its second membrane at 3.31-3.38 s, inside
-    the second of eight blocks, and the membrane fitted on the others sat at 4.5 mm instead of
-    14.2 mm (``unexplained``; with a second recording held out it is named). The held-out
-    blocks' residual is the larger, so of that set's 15 ``unexplained`` verdicts 14 carry it.
+    If it is an event that happens once, no mechanism fitted on the other blocks can place it
+    (independent needle 7123's membrane, in block 2 of 8: its blocked fit sat at 4.5 mm instead of
+    14.2 mm); a second membrane is then judged on every sample (:func:`_seen_once`), any other
+    event is not. The held-out blocks' residual is the larger, so before that rule 14 of the 15
+    ``unexplained`` verdicts of the ``--interleaved`` set carried this warning.
     """
     windows = significant(mismatch)
     if problem.holdout is not None or not windows:
