@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import re
+import select
 import signal
 import sys
 import textwrap
@@ -476,9 +478,28 @@ def error_message(error: Exception) -> str:
     return "; ".join(line.strip() for line in message.splitlines() if line.strip())
 
 
+STDOUT_CLOSED = 128 + signal.SIGPIPE  # the shell's code for a program whose reader went away
+
+
+def _stdout_closed() -> bool:
+    """Whether our standard output is a pipe whose reader went away (``bio2haptic cases | head``)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))  # Linux: a pipe without readers
+    except (OSError, ValueError, AttributeError):  # no file descriptor, or no poll on this system
+        return False
+
+
 def _main(args: argparse.Namespace) -> int:
     try:
         return _run(args)
+    except BrokenPipeError as error:
+        if not _stdout_closed():  # a pipe of the command's own (not its reader): an error
+            message = error_message(error)
+        else:  # as other programs do: stop quietly; Python's flush at exit must not fail again
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return STDOUT_CLOSED
     except REPORTED_ERRORS as error:
         message = error_message(error)
     interrupts.raise_if_received()  # an error caused by the interruption is reported as one

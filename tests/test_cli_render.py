@@ -1,6 +1,7 @@
 """`bio2haptic render` and `bio2haptic cases`: files, reports, exit codes; never a traceback."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -143,6 +144,18 @@ def test_cases_lists_and_shows(capsys):
     families = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert sorted(families) == ["cannula_size", "needle_speed", "paper_infusion"]
     assert "infusion_low, infusion_medium, infusion_high  (only flow.Q_peak_m3_s differs" in families["paper_infusion"]
+
+
+def test_a_reader_that_goes_away_stops_the_listing_quietly():
+    """``bio2haptic cases | head``: no error message, the shell's code for a closed pipe (141)."""
+    reader, writer = os.pipe()
+    os.close(reader)  # gone before the first line is written
+    try:
+        completed = subprocess.run([sys.executable, "-m", "bio2haptic", "cases"], stdout=writer,
+                                   stderr=subprocess.PIPE, text=True)
+    finally:
+        os.close(writer)
+    assert (completed.returncode, completed.stderr) == (141, "")
 
 
 def test_render_takes_another_actuator_parameter_set_and_says_which(tmp_path, capsys):
