@@ -113,12 +113,13 @@ def _stream_interactive(args: argparse.Namespace, key: bytes) -> int:
     from .rig.realtime import real_time_priority
 
     case = load_case(args.case)
-    if not real_time_priority():  # the heartbeat must reach the rig every 10 ms, inside its 40 ms watchdog
-        print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
-              "the heartbeat", file=sys.stderr)
     out = args.out or Path(f"stream_{case.name}")
-    result, report = stream_interactive(case, args.rig, key, args.record, out, seconds=args.seconds,
-                                        actuator=args.actuator, force=args.force)
+    with real_time_priority() as granted:  # the heartbeat must reach the rig every 10 ms, inside its 40 ms watchdog
+        if not granted:
+            print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
+                  "the heartbeat", file=sys.stderr)
+        result, report = stream_interactive(case, args.rig, key, args.record, out, seconds=args.seconds,
+                                            actuator=args.actuator, force=args.force)
     print(f"case            {case.name}: {case.title}")
     print(f"mapping         {report['mapping']['description']}; {report['mapping']['scaling']}")
     print(f"session         {result.samples_received} of {result.samples_sent} samples recorded; rig: "
@@ -165,11 +166,12 @@ def _stream(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, terminate)
     # the host must keep the rig's 30 ms lead at 1 kHz: real-time scheduling where the OS grants it
-    if not real_time_priority():
-        print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
-              "the stream", file=sys.stderr)
     try:
-        result = stream(reference.torque_Nmm, args.rig, key, args.record)
+        with real_time_priority() as granted:
+            if not granted:
+                print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may "
+                      "starve the stream", file=sys.stderr)
+            result = stream(reference.torque_Nmm, args.rig, key, args.record)
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(f"streamed        {result.samples_sent} samples, received {result.samples_received}, "

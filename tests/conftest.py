@@ -1,3 +1,5 @@
+import os
+
 import pytest
 
 from tissue_models.infusion import InfusionParameters
@@ -24,3 +26,13 @@ def hhc(knob):
 
     plant, parameters, tables = knob
     return make_controller("hhc", parameters, tables)
+
+
+@pytest.fixture(autouse=True)
+def scheduling_left_as_found():
+    """No test leaves the test process at another scheduling policy: a stream in its main thread once left
+    SCHED_FIFO behind, inherited by every later subprocess (a browser then spun at real-time priority)."""
+    before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    yield
+    if before is not None:
+        assert os.sched_getscheduler(0) == before, "a test left the test process at another scheduling policy"

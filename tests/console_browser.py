@@ -8,7 +8,6 @@ Selenium's, as a user's would be.
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 
@@ -47,18 +46,6 @@ return parts.join(' ');
 """
 
 
-def _one_cpu() -> None:
-    """Confine chromedriver and the browser it starts (they inherit it) to one CPU.
-
-    Chromium's thread pools have been seen spinning at full CPU (load ~100), starving the
-    tests so that even their timeout could not fire. Niceness does not hold: Chromium sets
-    its own process priorities. An affinity it leaves alone, so the other CPUs stay free.
-    """
-    cpus = sorted(os.sched_getaffinity(0))
-    if len(cpus) > 1:
-        os.sched_setaffinity(0, cpus[-1:])
-
-
 def chromium():
     """A headless Chromium, or a skip saying what is missing."""
     webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install '.[test]')")
@@ -74,8 +61,7 @@ def chromium():
     for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                      "--window-size=1200,1200", "--disable-features=BackForwardCache"):
         options.add_argument(argument)
-    service = Service(CHROMEDRIVER, popen_kw={"preexec_fn": _one_cpu})
-    driver = webdriver.Chrome(service=service, options=options)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
     driver.set_script_timeout(120)  # walking the page's shadow roots is slow on a loaded machine
     return driver
 

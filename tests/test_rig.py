@@ -362,3 +362,14 @@ def test_a_recording_the_disk_refuses_is_reported_when_it_closes(tmp_path, monke
     recorder.write(0, [(100.0, 0.3, 100.0, 23.0, 0)] * 10)
     with pytest.raises(OSError, match="No space left"):
         recorder.close()
+
+
+def test_real_time_scheduling_is_given_back_after_the_block():
+    import os
+
+    from bio2haptic.rig.realtime import real_time_priority
+
+    before = os.sched_getscheduler(0)
+    with real_time_priority() as granted:
+        assert (os.sched_getscheduler(0) == os.SCHED_FIFO) == granted
+    assert os.sched_getscheduler(0) == before

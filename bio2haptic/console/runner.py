@@ -94,7 +94,6 @@ def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
     from ..rig.realtime import real_time_priority
 
     reference_Nmm, configure, mode = inbox.get()  # configure and mode: an interactive session (else None)
-    out.put(("realtime", real_time_priority()))
     batch, session, last = [], [], [0.0]
 
     def report():
@@ -111,16 +110,18 @@ def _child(inbox, url: str, key: bytes, record: Path, out, stop_event) -> None:
         if time.perf_counter() - last[0] >= REPORT_S:
             report()
 
-    try:
-        result = stream(reference_Nmm, url, key, record, progress=False, on_telemetry=on_telemetry,
-                        on_session=session.append, stop_event=stop_event, configure=configure, mode=mode)
-        if session:
-            report()
-        out.put(("done", result, ""))
-    except REPORTED_ERRORS as error:
-        out.put(("done", None, error_message(error)))
-    except KeyboardInterrupt:  # Ctrl-C in the console's terminal reaches the child too: stream() sent STOP
-        out.put(("done", None, "stopped by Ctrl-C"))
+    with real_time_priority() as granted:
+        out.put(("realtime", granted))
+        try:
+            result = stream(reference_Nmm, url, key, record, progress=False, on_telemetry=on_telemetry,
+                            on_session=session.append, stop_event=stop_event, configure=configure, mode=mode)
+            if session:
+                report()
+            out.put(("done", result, ""))
+        except REPORTED_ERRORS as error:
+            out.put(("done", None, error_message(error)))
+        except KeyboardInterrupt:  # Ctrl-C in the console's terminal reaches the child too: stream() sent STOP
+            out.put(("done", None, "stopped by Ctrl-C"))
 
 
 class StreamRunner:

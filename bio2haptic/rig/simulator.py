@@ -16,6 +16,7 @@ so the kernel itself drops a flood sent to the rig's public port or from any oth
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 
@@ -254,8 +255,11 @@ class UdpRig:
         cRIO's timed loop has; granted only with the privilege for it (root or CAP_SYS_NICE),
         and :attr:`realtime` says whether it was.
         """
-        if realtime:
-            self.realtime = real_time_priority()
+        with real_time_priority() if realtime else contextlib.nullcontext(False) as granted:
+            self.realtime = granted
+            return self._beat(duration_s, should_stop)
+
+    def _beat(self, duration_s: float | None, should_stop) -> RigCounters:
         period = self.rig.plant.dt_s
         start = self.started_at = time.perf_counter()
         deadline, previous = start, None
