@@ -389,8 +389,23 @@ class InfusionModel:
         summary = np.zeros((t_eval.size, 6))
         field_Pa = np.zeros((t_eval.size, n + 1)) if radial_fields else None
         steps = 0
-        for times, flows, at_start, later, grid in integration_pieces(schedule, t_eval):
+        for times, flows in schedule.continuous_pieces():
+            if float(ca.norm_inf(state)) == 0.0 and flows[0] == 0.0:
+                # At rest with the pump off nothing moves, and the integrator, seeing no change,
+                # would step over the whole piece: start where the flow first rises.
+                pumping = np.flatnonzero(flows > 0.0)
+                if not pumping.size:
+                    continue
+                times, flows = times[pumping[0] - 1:], flows[pumping[0] - 1:]
             start, end = float(times[0]), float(times[-1])
+            # Points exactly at a step get the later piece's value, equal to the earlier
+            # one's because the state is continuous.
+            inside = np.flatnonzero((t_eval >= start) & (t_eval <= end))
+            at_start = inside[t_eval[inside] == start]
+            later = inside[t_eval[inside] > start]
+            grid = t_eval[later]
+            if not grid.size or grid[-1] != end:
+                grid = np.append(grid, end)
             ode = ca.substitute(rate, self._symbols[1], piecewise_linear(time, times, flows))
             states = ca.vertcat(pressure, ca.SX.sym("v_out_Pa"), ca.SX.sym("v_back_Pa"))
             integrator = ca.integrator(
@@ -469,33 +484,6 @@ class InfusionModel:
         new_state = InfusionState(state.t_s + dt, pressure, state.outflow_volume_m3 + dt * drained,
                                   state.backflow_volume_m3 + dt * backflow)
         return new_state, float(pressure[0])
-
-
-def integration_pieces(schedule: FlowSchedule, t_eval: np.ndarray):
-    """The stretches of the pump program integrated from rest: (times, flows, at_start, later, grid) each.
-
-    At rest with the pump off nothing moves, and the integrator, seeing no change, would
-    step over the whole piece: integration starts where the flow first rises. ``at_start``
-    and ``later`` index the output times at the piece's start and after it (a time exactly
-    at a step gets the later piece's value, equal to the earlier one's since the state is
-    continuous); ``grid``: the integrator's output times, ending at the piece's end.
-    """
-    pumped = False
-    for times, flows in schedule.continuous_pieces():
-        if not pumped and flows[0] == 0.0:
-            pumping = np.flatnonzero(flows > 0.0)
-            if not pumping.size:
-                continue
-            times, flows = times[pumping[0] - 1:], flows[pumping[0] - 1:]
-        pumped = True
-        start, end = float(times[0]), float(times[-1])
-        inside = np.flatnonzero((t_eval >= start) & (t_eval <= end))
-        at_start = inside[t_eval[inside] == start]
-        later = inside[t_eval[inside] > start]
-        grid = t_eval[later]
-        if not grid.size or grid[-1] != end:
-            grid = np.append(grid, end)
-        yield times, flows, at_start, later, grid
 
 
 def sensor_reading(p, mechanisms, t_s, pressure_Pa):

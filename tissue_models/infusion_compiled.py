@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from .infusion import InfusionModel, balance_view, integration_pieces, piecewise_linear, sensor_reading
+from .infusion import InfusionModel, balance_view, piecewise_linear, sensor_reading
 from .infusion_parameters import InfusionParameters
 from .permeability import PermeabilityLaw
 from .schedules import FlowSchedule
@@ -65,8 +65,21 @@ class CompiledReading:
         self.read = model.grid.volumes_m3.size if "line_compliance" in model.mechanisms else 0  # the sensor's node
         self.size = states.numel()
         self.pieces = []  # (integrator, output indices at the piece's start, output indices after it)
-        for times, flows, at_start, later, grid in integration_pieces(schedule, self.t_eval_s):
-            start = float(times[0])
+        at_rest = True
+        for times, flows in schedule.continuous_pieces():
+            if at_rest and flows[0] == 0.0:  # as solve: nothing moves until the pump first runs
+                pumping = np.flatnonzero(flows > 0.0)
+                if not pumping.size:
+                    continue
+                times, flows = times[pumping[0] - 1:], flows[pumping[0] - 1:]
+            at_rest = False
+            start, end = float(times[0]), float(times[-1])
+            inside = np.flatnonzero((self.t_eval_s >= start) & (self.t_eval_s <= end))
+            at_start = inside[self.t_eval_s[inside] == start]
+            later = inside[self.t_eval_s[inside] > start]
+            grid = self.t_eval_s[later]
+            if not grid.size or grid[-1] != end:
+                grid = np.append(grid, end)
             ode = ca.substitute(rate, flow, piecewise_linear(time, times, flows))
             integrator = ca.integrator("infusion_compiled", "cvodes",
                                        {"x": states, "p": symbols, "t": time, "ode": ode}, start, grid.tolist(),
