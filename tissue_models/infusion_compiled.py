@@ -45,10 +45,9 @@ class CompiledReading:
         derived = [view._conductance_m3_s_Pa, view._capacitance_m3_Pa, view.creep_compliance_m3_Pa,
                    view.law.aggregate_modulus_Pa]
         self.coefficients = ca.Function("coefficients", [tissue], [ca.vertcat(*derived, tissue)])
-        conductance = ca.SX.sym("conductance_m3_s_Pa", model.grid.volumes_m3.size)
-        capacitance, creep = ca.SX.sym("capacitance_m3_Pa", model.unknowns), ca.SX.sym("creep_m3_Pa")
-        aggregate, values = ca.SX.sym("aggregate_Pa"), ca.SX.sym("values", len(NAMES))
-        symbols = ca.vertcat(conductance, capacitance, creep, aggregate, values)
+        symbols = ca.SX.sym("coefficients", self.coefficients.size1_out(0))
+        parts = iter(ca.vertsplit(symbols, np.cumsum([0, *(ca.SX(d).numel() for d in derived), len(NAMES)]).tolist()))
+        conductance, capacitance, creep, aggregate, values = (next(parts) for _ in range(5))
         p = SimpleNamespace(**dict(zip(NAMES, ca.vertsplit(values))))
         view = SimpleNamespace(**{**vars(view), "parameters": p, "_conductance_m3_s_Pa": conductance,
                                   "_capacitance_m3_Pa": capacitance, "capacitance_m3_Pa": capacitance,

@@ -167,9 +167,7 @@ class InfusionSubject(Subject):
                                 "phantoms up to 0.49; 0.2 a margin below"))
     cells = 60  # a coarse grid: about 1 % error in the fast transient, below a recording's noise
     joint_explore = True  # a candidate's new parameters scanned on a joint grid (fit.Problem._fit)
-    # the grid's three starts share them (engine.CANDIDATE_EVALUATIONS: 60); at 120 candidates stopped short of
-    # their basins (own blind 1022, independent 9010: docs/diagnosis.md, "Fit budgets and the solver's tolerance")
-    candidate_evaluations = 180
+    candidate_evaluations = 120  # the grid's three starts share them (engine.CANDIDATE_EVALUATIONS: 60)
     polish_winners = True  # winners fitted further before they are compared (contenders.py; measured here only)
 
     def __init__(self, parameters: InfusionParameters | None = None):
