@@ -54,34 +54,6 @@ def test_a_slow_infusion_recording_is_solved_at_every_sample():
     assert InfusionSubject().prepare(check_recording(table, "infusion"))["solved"].size == t.size
 
 
-@pytest.mark.parametrize("extra", [(), ("tissue_viscoelasticity", "backflow"), ("bulk_viscoelasticity", "sensor_drift"),
-                                   ("line_compliance", "pumped_backflow")])
-def test_the_compiled_infusion_reading_is_the_models_for_any_values(extra):
-    """One compiled solve per structure, two tissues through it (another cavity radius moves the grid):
-    each gives InfusionModel.solve's reading, at tolerances tight enough to show the equations are one."""
-    from tissue_models.infusion_compiled import CompiledReading
-
-    mechanisms = DEFAULT_MECHANISMS | set(extra)
-    schedule = FlowSchedule.constant(1e-10, 200.0, 200.0)
-    t = np.linspace(0.0, 400.0, 201)
-    base = dict(permeability_m2=2e-17, youngs_modulus_Pa=3e3, poisson_ratio=0.4, cavity_radius_m=3e-4,
-                strain_coefficient_M=8.0, line_compliance_m3_Pa=1e-13, line_resistance_Pa_s_m3=1e12,
-                backflow_conductance_m3_Pa_s=1e-14, backflow_opening_Pa=500.0, backflow_exponent=1.5,
-                viscoelastic_fraction=0.8, viscoelastic_time_s=60.0, sensor_offset_Pa=3.0,
-                sensor_drift_Pa_s=0.5, sensor_drift_time_s=200.0)
-    brain = InfusionSubject().parameters
-    tissues = [dataclasses.replace(brain, **base),
-               dataclasses.replace(brain, **dict(base, cavity_radius_m=6e-4, youngs_modulus_Pa=5e3, backflow_exponent=1.0))]
-    models = [InfusionModel(tissue, mechanisms=mechanisms, n_cells=30) for tissue in tissues]
-    compiled = CompiledReading(models[0], schedule, t, rtol=1e-10, atol_Pa=1e-8)
-    readings = []
-    for model, tissue in zip(models, tissues):
-        full = model.solve(schedule, t, rtol=1e-10, atol_Pa=1e-8).measured_pressure_Pa
-        readings.append(compiled(tissue))
-        assert np.max(np.abs(readings[-1] - full)) < 1e-5 * np.max(np.abs(full))
-    assert np.max(np.abs(readings[0] - readings[1])) > 0.1 * np.max(np.abs(readings[0]))  # the values took effect
-
-
 def test_parameterised_plant_reproduces_the_model_for_any_values():
     subject = ActuatorSubject()
     mechanisms = subject.base | {"rate_dependent_hysteresis", "field_lag"}

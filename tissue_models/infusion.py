@@ -32,11 +32,9 @@ are one model; the parameters are in :mod:`tissue_models.infusion_parameters`.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
-from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
@@ -114,22 +112,13 @@ class RadialGrid:
     def stretched(cls, inner_m: float, outer_m: float, n_cells: int, stretching: float) -> RadialGrid:
         if n_cells < 4:
             raise ParameterError(f"radial grid needs at least 4 cells, got {n_cells}")
-        return cls(*(np.array(terms, dtype=float) for terms in grid_terms(inner_m, outer_m, n_cells, stretching)))
-
-
-def grid_terms(inner_m, outer_m, n_cells: int, stretching: float) -> tuple[list, list, list]:
-    """Nodes [m], control volumes [m³] and geometric conductances [m] of :class:`RadialGrid`.
-
-    Plain arithmetic on the radii, so numbers or CasADi symbols both work (a fit's compiled
-    solve moves the nodes with a symbolic cavity radius, :mod:`tissue_models.infusion_compiled`).
-    """
-    xi = np.linspace(0.0, 1.0, n_cells + 1)
-    ramp = xi if stretching == 0.0 else np.expm1(stretching * xi) / math.expm1(stretching)
-    nodes = [inner_m + (outer_m - inner_m) * float(x) for x in ramp]
-    faces = [inner_m] + [0.5 * (left + right) for left, right in zip(nodes[:-1], nodes[1:])]
-    volumes = [(4.0 * math.pi / 3.0) * (right**3 - left**3) for left, right in zip(faces[:-1], faces[1:])]
-    conductance = [4.0 * math.pi / (1.0 / left - 1.0 / right) for left, right in zip(nodes[:-1], nodes[1:])]
-    return nodes, volumes, conductance
+        xi = np.linspace(0.0, 1.0, n_cells + 1)
+        ramp = xi if stretching == 0.0 else np.expm1(stretching * xi) / math.expm1(stretching)
+        nodes = inner_m + (outer_m - inner_m) * ramp
+        faces = np.concatenate([[inner_m], 0.5 * (nodes[:-1] + nodes[1:])])
+        volumes = (4.0 * math.pi / 3.0) * np.diff(faces**3)
+        conductance = 4.0 * math.pi / (1.0 / nodes[:-1] - 1.0 / nodes[1:])
+        return cls(nodes, volumes, conductance)
 
 
 @dataclass(frozen=True, eq=False)
@@ -330,8 +319,12 @@ class InfusionModel:
 
     def sensor_pressure(self, t_s, tip_Pa, line_Pa):
         """What the pressure sensor reads: the line (or the tip), plus offset and drift."""
-        return sensor_reading(self.parameters, self.mechanisms, t_s,
-                              line_Pa if "line_compliance" in self.mechanisms else tip_Pa)
+        reading = line_Pa if "line_compliance" in self.mechanisms else tip_Pa
+        if "sensor_drift" in self.mechanisms:
+            settle = self.parameters.sensor_drift_time_s  # s·τ·(1 − e^(−t/τ)) → s·t for τ ≫ t
+            drift = -self.parameters.sensor_drift_Pa_s * settle * np.expm1(-np.asarray(t_s) / settle)
+            reading = reading + self.parameters.sensor_offset_Pa + drift
+        return reading
 
     # -- batch solve ----------------------------------------------------------------
     def solve(
@@ -406,7 +399,7 @@ class InfusionModel:
             grid = t_eval[later]
             if not grid.size or grid[-1] != end:
                 grid = np.append(grid, end)
-            ode = ca.substitute(rate, self._symbols[1], piecewise_linear(time, times, flows))
+            ode = ca.substitute(rate, self._symbols[1], _piecewise_linear(time, times, flows))
             states = ca.vertcat(pressure, ca.SX.sym("v_out_Pa"), ca.SX.sym("v_back_Pa"))
             integrator = ca.integrator(
                 "infusion", "cvodes", {"x": states, "t": time, "ode": ode},
@@ -486,19 +479,11 @@ class InfusionModel:
         return new_state, float(pressure[0])
 
 
-def sensor_reading(p, mechanisms, t_s, pressure_Pa):
-    """The sensor's reading [Pa] of ``pressure_Pa`` (the line's, or the tip's): plus offset and drift."""
-    if "sensor_drift" not in mechanisms:
-        return pressure_Pa
-    settle = p.sensor_drift_time_s  # s·τ·(1 − e^(−t/τ)) → s·t for τ ≫ t
-    return pressure_Pa + p.sensor_offset_Pa - p.sensor_drift_Pa_s * settle * np.expm1(-np.asarray(t_s) / settle)
-
-
 def backflow_m3_s(p, tip_Pa, ops=ca):
     """Reflux along the track [m³/s], G·p_r·(softplus(p − p_open)/p_r)^n; ``ops``: ``ca`` for symbols, ``np`` for numbers."""
     width, excess = BACKFLOW_SMOOTHING_PA, tip_Pa - p.backflow_opening_Pa
     opened = ops.fmax(excess, 0.0) + width * ops.log1p(ops.exp(-ops.fabs(excess) / width))  # softplus > 0
-    if not isinstance(p.backflow_exponent, ca.SX) and p.backflow_exponent == 1.0:  # a symbol takes the general form
+    if p.backflow_exponent == 1.0:
         return p.backflow_conductance_m3_Pa_s * opened
     reference = BACKFLOW_REFERENCE_PA
     return p.backflow_conductance_m3_Pa_s * reference * (opened / reference) ** p.backflow_exponent
@@ -525,40 +510,11 @@ def unknown_capacitances(p, volumes_m3, mechanisms, aggregate_Pa, shear_Pa) -> l
     return capacitance
 
 
-def balance_view(model: InfusionModel, values: dict) -> SimpleNamespace:
-    """What :meth:`InfusionModel.net_inflow` reads, rebuilt with ``values`` (numbers or CasADi symbols, by name).
-
-    The same formulas as ``InfusionModel.__post_init__`` (H, G, the permeability law at H,
-    :func:`unknown_capacitances`, the face conductances κ/μ·4π/(1/r_i − 1/r_{i+1})); the model
-    gives the structure (mechanisms, grid size and stretching, law) and every value not named.
-    A named cavity or outer radius moves the grid's nodes (:func:`grid_terms`).
-    """
-    p = SimpleNamespace(**{f.name: values.get(f.name, getattr(model.parameters, f.name))
-                           for f in dataclasses.fields(InfusionParameters)})
-    E, nu, a = p.youngs_modulus_Pa, p.poisson_ratio, p.cavity_radius_m
-    aggregate = E * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
-    shear = E / (2.0 * (1.0 + nu))
-    law = PermeabilityLaw(model.law.law, aggregate, strain_coefficient_M=p.strain_coefficient_M,
-                          holmes_mow_alpha=p.holmes_mow_alpha, solid_fraction_0=p.solid_fraction_0)
-    if {"cavity_radius_m", "outer_radius_m"} & set(values):
-        _, volumes, geometric = grid_terms(a, p.outer_radius_m, model.n_cells, float(model.stretching))
-    else:
-        volumes, geometric = model.grid.volumes_m3, model.grid.geometric_conductance_m
-    capacitance = ca.vertcat(*unknown_capacitances(p, volumes, model.mechanisms, aggregate, shear))
-    conductance = ca.vertcat(*[g * p.permeability_m2 / p.fluid_viscosity_Pa_s for g in geometric])
-    # the grid itself only for its size (net_inflow's n)
-    return SimpleNamespace(parameters=p, mechanisms=model.mechanisms, grid=model.grid, law=law,
-                           _conductance_m3_s_Pa=conductance, unknowns=model.unknowns,
-                           _creeping=model._creeping, _wall_store=model._wall_store,
-                           creep_compliance_m3_Pa=p.viscoelastic_fraction * math.pi * a**3 / shear,
-                           _capacitance_m3_Pa=capacitance, capacitance_m3_Pa=capacitance)
-
-
-def piecewise_linear(time, times_s: np.ndarray, values: np.ndarray):
+def _piecewise_linear(time, times_s: np.ndarray, values: np.ndarray):
     """Continuous piecewise-linear function of a CasADi symbol: a sum of ramps."""
     slopes = np.diff(values) / np.diff(times_s)
-    changes = np.diff(slopes)
     expression = float(values[0]) + float(slopes[0]) * (time - float(times_s[0]))
-    for k in np.flatnonzero(changes):  # a recorded flow has thousands of knots, few of them bends
-        expression += float(changes[k]) * ca.fmax(time - float(times_s[k + 1]), 0.0)
+    for knot, change in zip(times_s[1:-1], np.diff(slopes)):
+        if change != 0.0:
+            expression += float(change) * ca.fmax(time - float(knot), 0.0)
     return expression

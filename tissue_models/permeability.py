@@ -91,7 +91,7 @@ class PermeabilityLaw:
         """Φ(p) = ∫_0^p k_rel(p') dp' [Pa]."""
         ops, pressure = _ops(pressure_Pa), _as_input(pressure_Pa)
         M, H = self.strain_coefficient_M, self.aggregate_modulus_Pa
-        if self.law == "constant" or (self.law == "exponential" and not isinstance(M, ca.SX) and M == 0.0):
+        if self.law == "constant" or (self.law == "exponential" and M == 0.0):
             return 1.0 * pressure
         if self.law == "exponential":
             return (H / M) * ops.expm1(M * pressure / H)

@@ -33,7 +33,6 @@ from bio2haptic.actuator.plant import ParameterisedPlant, check_duty
 from bio2haptic.kinds import KINDS, kind_named
 from tissue_models.analytic import linear_plateau_Pa, nonlinear_plateau_Pa
 from tissue_models.infusion import InfusionModel, InfusionParameters, backflow_m3_s
-from tissue_models.infusion_compiled import CompiledReading
 from tissue_models.needle import CATALOGUE as NEEDLE_CATALOGUE
 from tissue_models.needle import NeedleModel, NeedleMotion, NeedleParameters, load_needle_parameters
 from tissue_models.parameter_sets import load_parameter_set
@@ -221,14 +220,9 @@ class InfusionSubject(Subject):
 
     def predict(self, values: dict, mechanisms, prepared: dict) -> np.ndarray:
         parameters = self.parameters_with(values)
-        model = InfusionModel(parameters, mechanisms=frozenset(mechanisms), n_cells=self.cells)  # checks the values
+        model = InfusionModel(parameters, mechanisms=frozenset(mechanisms), n_cells=self.cells)
         t, solved = prepared["t"], prepared["solved"]
-        # one compiled solve per mechanism set, kept with the recording's own program and times
-        compiled = prepared.setdefault("compiled", {})
-        if model.mechanisms not in compiled:
-            compiled[model.mechanisms] = CompiledReading(model, prepared["schedule"], t[solved], rtol=1e-5,
-                                                         atol_Pa=1e-2)
-        pressure = compiled[model.mechanisms](parameters)
+        pressure = model.solve(prepared["schedule"], t[solved], rtol=1e-5, atol_Pa=1e-2).measured_pressure_Pa
         if solved.size == t.size:
             return pressure
         return PchipInterpolator(t[solved], pressure)(t)

@@ -24,8 +24,9 @@ from types import SimpleNamespace
 
 import casadi as ca
 
-from tissue_models.infusion import InfusionModel, InfusionParameters, balance_view
+from tissue_models.infusion import InfusionModel, InfusionParameters, unknown_capacitances
 from tissue_models.needle import NeedleLayer, NeedleParameters
+from tissue_models.permeability import PermeabilityLaw
 from kernel.validation import Bounds, ParameterError, bounds_of
 
 # Mapping and scaling: the ranges of NeedleDriver / SyringeDriver and reference.Scaling.
@@ -81,9 +82,27 @@ def infusion_candidates(model: InfusionModel) -> list[Entry]:
 
 
 def infusion_view(model: InfusionModel, values: dict) -> SimpleNamespace:
-    """What ``InfusionModel.net_inflow`` reads, rebuilt from the named values (numbers or symbols):
-    :func:`~tissue_models.infusion.balance_view`, on the model's own grid (the radii are compiled in)."""
-    return balance_view(model, values)
+    """What ``InfusionModel.net_inflow`` reads, rebuilt from the named values (numbers or symbols).
+
+    The same formulas as ``InfusionModel.__post_init__`` (H, G, the capacitances of
+    :func:`~tissue_models.infusion.unknown_capacitances`, the face
+    conductances κ/μ·4π/(1/r_i − 1/r_{i+1})) on the model's own grid and permeability law.
+    """
+    p = SimpleNamespace(**{f.name: values.get(f.name, getattr(model.parameters, f.name))
+                           for f in dataclasses.fields(InfusionParameters)})
+    E, nu, a = p.youngs_modulus_Pa, p.poisson_ratio, p.cavity_radius_m
+    aggregate = E * (1.0 - nu) / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    shear = E / (2.0 * (1.0 + nu))
+    law = dataclasses.replace(model.law, aggregate_modulus_Pa=aggregate) if isinstance(model.law, PermeabilityLaw) \
+        else model.law
+    capacitance = ca.vertcat(*unknown_capacitances(p, model.grid.volumes_m3, model.mechanisms, aggregate, shear))
+    conductance = ca.vertcat(*[g * p.permeability_m2 / p.fluid_viscosity_Pa_s
+                               for g in model.grid.geometric_conductance_m])
+    return SimpleNamespace(parameters=p, mechanisms=model.mechanisms, grid=model.grid, law=law,
+                           _conductance_m3_s_Pa=conductance, unknowns=model.unknowns,
+                           _creeping=model._creeping, _wall_store=model._wall_store,
+                           creep_compliance_m3_Pa=p.viscoelastic_fraction * math.pi * a**3 / shear,
+                           _capacitance_m3_Pa=capacitance, capacitance_m3_Pa=capacitance)
 
 
 def used(entries: list[Entry], build) -> list[Entry]:
