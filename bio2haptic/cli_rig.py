@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import signal
@@ -108,16 +109,24 @@ def _rig_interactive(args: argparse.Namespace):
     return interactive, operator.load_operator(args.operator or operator.DEFAULT_OPERATORS[interactive.mode])
 
 
+@contextlib.contextmanager
+def _real_time(what: str):
+    """Real-time scheduling for the block where the OS grants it, and a line on stderr where it does not."""
+    from .rig.realtime import real_time_priority
+
+    with real_time_priority() as granted:
+        if not granted:
+            print(f"stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
+                  f"{what}", file=sys.stderr)
+        yield
+
+
 def _stream_interactive(args: argparse.Namespace, key: bytes) -> int:
     from .rig.interactive_session import stream_interactive
-    from .rig.realtime import real_time_priority
 
     case = load_case(args.case)
     out = args.out or Path(f"stream_{case.name}")
-    with real_time_priority() as granted:  # the heartbeat must reach the rig every 10 ms, inside its 40 ms watchdog
-        if not granted:
-            print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may starve "
-                  "the heartbeat", file=sys.stderr)
+    with _real_time("the heartbeat"):  # it must reach the rig every 10 ms, inside its 40 ms watchdog
         result, report = stream_interactive(case, args.rig, key, args.record, out, seconds=args.seconds,
                                             actuator=args.actuator, force=args.force)
     print(f"case            {case.name}: {case.title}")
@@ -140,7 +149,6 @@ def _stream(args: argparse.Namespace) -> int:
     from .knob import load_knob
     from .rig import protocol
     from .rig.client import check_record_path, stream
-    from .rig.realtime import real_time_priority
 
     key = load_key(args)
     protocol.parse_url(args.rig)
@@ -167,10 +175,7 @@ def _stream(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, terminate)
     # the host must keep the rig's 30 ms lead at 1 kHz: real-time scheduling where the OS grants it
     try:
-        with real_time_priority() as granted:
-            if not granted:
-                print("stream: real-time scheduling not granted (run as root for SCHED_FIFO); a busy machine may "
-                      "starve the stream", file=sys.stderr)
+        with _real_time("the stream"):
             result = stream(reference.torque_Nmm, args.rig, key, args.record)
     finally:
         signal.signal(signal.SIGTERM, previous)

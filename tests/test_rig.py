@@ -365,8 +365,6 @@ def test_a_recording_the_disk_refuses_is_reported_when_it_closes(tmp_path, monke
 
 
 def test_real_time_scheduling_is_given_back_after_the_block():
-    import os
-
     from bio2haptic.rig.realtime import real_time_priority
 
     before = os.sched_getscheduler(0)
