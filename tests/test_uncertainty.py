@@ -1,4 +1,5 @@
-"""Standard errors of fitted parameters against the closed form of linear regression."""
+"""Standard errors of fitted parameters against the closed form of linear regression, and their
+coverage under correlated noise."""
 
 from types import SimpleNamespace
 
@@ -8,7 +9,8 @@ import pytest
 
 from bio2haptic.diagnose.fit import Model, Problem
 from bio2haptic.diagnose.subjects import Free
-from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line
+from bio2haptic.diagnose.locate import noise_model
+from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line, ar1_correlated
 from kernel.validation import ParameterError
 
 
@@ -31,24 +33,42 @@ class Polynomial:
         return values["slope_N_m"] * x + values["curvature_N_m2"] * x**2
 
 
-def _recording(seed=3, n=400):
+def _ar1(rng, n, sigma, rho):
+    """AR(1) noise of stationary standard deviation ``sigma`` and lag-1 correlation ``rho``."""
+    shocks = rng.normal(0.0, sigma * np.sqrt(1.0 - rho**2), n)
+    noise = np.empty(n)
+    noise[0] = rng.normal(0.0, sigma)
+    for k in range(1, n):
+        noise[k] = rho * noise[k - 1] + shocks[k]
+    return noise
+
+
+def _recording(seed=3, n=400, rho=0.0):
     rng = np.random.default_rng(seed)
     x = np.linspace(0.0, 2.0, n)
-    y = 0.7 + 2.5 * x - 0.8 * x**2 + rng.normal(0.0, 0.3, n)
+    y = 0.7 + 2.5 * x - 0.8 * x**2 + (_ar1(rng, n, 0.3, rho) if rho else rng.normal(0.0, 0.3, n))
     table = pd.DataFrame({"t_s": np.arange(n) * 1e-3, "x_m": x, "F_N": y})
     return SimpleNamespace(table=table, measured="F_N", usable=np.ones(n, dtype=bool), warnings=[])
 
 
-def _ordinary_least_squares(problem):
-    """Closed form on the fitted samples: β = (XᵀX)⁻¹Xᵀy, cov = s² (XᵀX)⁻¹ with s² = rᵀr / (n − 3)."""
+def _least_squares(problem):
+    """Closed form on the fitted samples: β = (XᵀX)⁻¹Xᵀy, and the covariance of slope and curvature
+    with the offset profiled out (X's columns centred, X_c) under the residual's AR(1) noise:
+    s² (X_cᵀX_c)⁻¹ X_cᵀRX_c (X_cᵀX_c)⁻¹, R_ij = ρ^|i−j| written out, s² = rᵀr / (n − 3)."""
     mask = problem.fit_mask
     x = problem.recording.table["x_m"].to_numpy()[mask]
     y = problem.measured[mask]
     design = np.column_stack([np.ones_like(x), x, x**2])
     beta, *_ = np.linalg.lstsq(design, y, rcond=None)
     residual = y - design @ beta
+    _, rho = noise_model(residual)
+    centred = design[:, 1:] - design[:, 1:].mean(axis=0)
+    correlation = rho ** np.abs(np.subtract.outer(np.arange(x.size), np.arange(x.size)))
+    bread = np.linalg.inv(centred.T @ centred)
     s2 = residual @ residual / (x.size - 3)
-    return beta, s2 * np.linalg.inv(design.T @ design), np.sqrt(s2)
+    cov = np.zeros((3, 3))
+    cov[1:, 1:] = s2 * bread @ centred.T @ correlation @ centred @ bread
+    return beta, cov, np.sqrt(s2)
 
 
 def _fitted(problem, beta):
@@ -58,7 +78,7 @@ def _fitted(problem, beta):
 
 def test_linear_parameters_match_the_closed_form_covariance():
     problem = Problem(Polynomial(), _recording(), None)
-    beta, cov, s = _ordinary_least_squares(problem)
+    beta, cov, s = _least_squares(problem)
     found = standard_errors(problem, _fitted(problem, beta))
     assert found["dof"] == int(problem.fit_mask.sum()) - 3
     assert found["sigma"] == pytest.approx(s, rel=1e-10)
@@ -71,10 +91,25 @@ def test_linear_parameters_match_the_closed_form_covariance():
     assert not slope["at_bound"]
 
 
+def test_intervals_hold_the_true_value_95_times_in_100_under_correlated_noise():
+    """AR(1) noise of ρ = 0.9 over 2000 samples (about 100 independent ones): taken as independent,
+    the 95 % interval of the slope would hold 2.5 about a third of the time (its error
+    √((1 + ρ)/(1 − ρ)) ≈ 4.4 times too small)."""
+    held = []
+    for seed in range(200):
+        problem = Problem(Polynomial(), _recording(seed, n=2000, rho=0.9), None)
+        mask = problem.fit_mask
+        x = problem.recording.table["x_m"].to_numpy()[mask]
+        beta, *_ = np.linalg.lstsq(np.column_stack([np.ones_like(x), x, x**2]), problem.measured[mask], rcond=None)
+        low, high = standard_errors(problem, _fitted(problem, beta))["params"]["slope_N_m"]["interval_95"]
+        held.append(low <= 2.5 <= high)
+    assert 0.90 <= np.mean(held) <= 0.99
+
+
 def test_a_log_scaled_parameter_gets_the_delta_method_factor():
     """On a log range, σ_ln = σ/value to first order: the factor is exp(σ/value)."""
     problem = Problem(Polynomial(log_slope=True), _recording(), None)
-    beta, cov, _ = _ordinary_least_squares(problem)
+    beta, cov, _ = _least_squares(problem)
     slope = standard_errors(problem, _fitted(problem, beta))["params"]["slope_N_m"]
     se_ln = np.sqrt(cov[1, 1]) / beta[1]
     # central differences of exp() over 1 % of a ln(100) range: second-order error ~ 1e-4

@@ -5,20 +5,30 @@ The linearised least-squares covariance, cov = σ² (JᵀJ)⁻¹ with σ² = r�
 same with ``absolute_sigma=False``). It is taken where the fit works: on each parameter's
 unit range (linear or logarithmic, :func:`~bio2haptic.diagnose.fit.to_unit`), with the
 sensor's offset (and gain, where it is free) profiled out as in the fit and counted in n − p.
+
+The residual's samples are not independent (AR(1) sensor noise, and a model's small misfit,
+drift slowly), and taken as independent they give intervals too narrow: with ρ = 0.9 a 95 %
+interval holds the true value about a third of the time. So the covariance is that of the
+least-squares estimate under AR(1) noise, the sandwich σ² (JᵀJ)⁻¹ JᵀRJ (JᵀJ)⁻¹ with
+R_ij = ρ^|i−j| (White 1980; Greene, *Econometric Analysis*, 7th ed., §20.5), ρ the
+residual's lag-1 autocorrelation from the same noise model the evidence uses
+(:func:`~bio2haptic.diagnose.locate.noise_model`); at ρ = 0 it is σ² (JᵀJ)⁻¹.
+
 It is then mapped to physical units: a linear parameter gets a standard error in its own
 unit and value ± 1.96 σ; a log-scaled one a multiplicative factor exp(σ_ln) and the
 interval value ÷/× exp(1.96 σ_ln). Both describe the noise of this recording under the
-model, not a misfit of the model; the samples are taken as independent, so a recording
-with correlated noise gets intervals too narrow.
+model; a misfit that is not slow noise (a wrong law) is not in them.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.signal import lfilter
 
 from kernel.validation import ParameterError
 
 from .fit import FINITE_STEP, free_parameters, from_unit, late_scans, refine_flags, to_unit
+from .locate import noise_model
 
 Z95 = 1.959963984540054  # two-sided 95 % quantile of the standard normal distribution
 # A direction of J whose singular value is below RCOND of the largest is not fixed by the data:
@@ -30,8 +40,8 @@ LOOSE = 1e-6
 LARGEST_LN = 700.0  # exp() of more overflows a float: such a factor is no bound at all
 
 
-def covariance(jacobian, residual, profiled: int = 0) -> tuple[np.ndarray, float, int]:
-    """σ² (JᵀJ)⁻¹ of a least-squares fit, with σ² from the residual.
+def covariance(jacobian, residual, profiled: int = 0, rho: float = 0.0) -> tuple[np.ndarray, float, int]:
+    """σ² (JᵀJ)⁻¹ JᵀRJ (JᵀJ)⁻¹ of a least-squares fit under AR(1) noise, with σ² from the residual.
 
     Parameters
     ----------
@@ -42,6 +52,8 @@ def covariance(jacobian, residual, profiled: int = 0) -> tuple[np.ndarray, float
     profiled : int
         Parameters solved in closed form inside the residual (an offset, a gain): they take
         degrees of freedom but are not in ``jacobian``.
+    rho : float
+        The noise's lag-1 autocorrelation, in [0, 1): R_ij = ρ^|i−j| (R = I at 0).
 
     Returns
     -------
@@ -65,11 +77,20 @@ def covariance(jacobian, residual, profiled: int = 0) -> tuple[np.ndarray, float
     _, singular, vt = np.linalg.svd(J, full_matrices=False)
     fixed = singular > RCOND * singular[0] if singular[0] > 0 else singular > 0
     inverse = (vt[fixed].T / singular[fixed] ** 2) @ vt[fixed]
-    cov = sigma2 * inverse
+    cov = sigma2 * (inverse if rho == 0.0 else inverse @ (J.T @ ar1_correlated(J, rho)) @ inverse)
     loose = np.any(np.abs(vt[~fixed]) > LOOSE, axis=0)  # parameters that move along an unfixed direction
     cov[loose, :] = np.inf
     cov[:, loose] = np.inf
     return cov, sigma2, dof
+
+
+def ar1_correlated(series, rho: float) -> np.ndarray:
+    """R·x for the AR(1) correlation matrix R_ij = ρ^|i−j| (samples along axis 0), in O(n):
+    the causal and the anticausal first-order filters, less the sample they both count."""
+    x = np.asarray(series, dtype=float)
+    forward = lfilter([1.0], [1.0, -rho], x, axis=0)
+    backward = lfilter([1.0], [1.0, -rho], x[::-1], axis=0)[::-1]
+    return forward + backward - x
 
 
 def physical(item, value: float, se_unit: float) -> dict:
@@ -117,7 +138,8 @@ def standard_errors(problem, model, held=()) -> dict:
     Returns
     -------
     dict
-        ``{"sigma": residual standard deviation [unit of the recording], "dof": n − p,
+        ``{"sigma": residual standard deviation [unit of the recording], "rho": the residual's
+        lag-1 autocorrelation, "dof": n − p,
         "params": {name: physical(...) plus "at_bound"}}``; ``{}`` if the model cannot be
         simulated near its optimum. The Jacobian costs 2 simulations per parameter (central
         differences with the fit's own step, one-sided at a bound).
@@ -145,13 +167,14 @@ def standard_errors(problem, model, held=()) -> dict:
         columns.append((r_high - r_low) / (high - low))
     jacobian = np.column_stack(columns) if columns else np.zeros((r0.size, 0))
     profiled = 1 + (problem.gain_range[1] > problem.gain_range[0])
-    cov, sigma2, dof = covariance(jacobian, r0, profiled)
+    _, rho = noise_model(r0)
+    cov, sigma2, dof = covariance(jacobian, r0, profiled, rho)
     params = {}
     for index, item in enumerate(items):
         entry = physical(item, float(model.values[item.name]), float(np.sqrt(cov[index, index])))
         entry["at_bound"] = bool(x0[index] < FINITE_STEP or x0[index] > 1.0 - FINITE_STEP)  # one-sided there
         params[item.name] = entry
-    return {"sigma": float(np.sqrt(sigma2)), "dof": dof, "params": params}
+    return {"sigma": float(np.sqrt(sigma2)), "rho": rho, "dof": dof, "params": params}
 
 
 def summary_line(name: str, entry: dict) -> str:
