@@ -123,7 +123,7 @@ def fitted_items(problem, model, held=()) -> list:
             and not (getattr(item, "vanish", False) and model.values.get(item.name, 1.0) == 0.0)]
 
 
-def standard_errors(problem, model, held=()) -> dict:
+def standard_errors(problem, model, held=(), rho: float | None = None) -> dict:
     """Standard errors of ``model``'s fitted parameters on ``problem``'s fitted samples.
 
     Parameters
@@ -134,6 +134,8 @@ def standard_errors(problem, model, held=()) -> dict:
         The fit at its optimum.
     held : iterable of str
         Parameters the fit held at their start (they are left out).
+    rho : float, optional
+        The noise's lag-1 autocorrelation; by default the residual's (0: independent samples).
 
     Returns
     -------
@@ -167,7 +169,7 @@ def standard_errors(problem, model, held=()) -> dict:
         columns.append((r_high - r_low) / (high - low))
     jacobian = np.column_stack(columns) if columns else np.zeros((r0.size, 0))
     profiled = 1 + (problem.gain_range[1] > problem.gain_range[0])
-    _, rho = noise_model(r0)
+    rho = noise_model(r0)[1] if rho is None else rho
     cov, sigma2, dof = covariance(jacobian, r0, profiled, rho)
     params = {}
     for index, item in enumerate(items):
