@@ -40,7 +40,7 @@ DAMPER_COMMANDS_A = (0.5, 1.0)
 SEED = 2026
 # The creep infusion_creep.csv carries. At the white-matter set's own fraction (1) the nominal model's
 # refit absorbs it (stiffer tissue, a larger cavity) and diagnose names nothing; at 3 it names
-# tissue_viscoelasticity and its 95 % intervals hold both values.
+# tissue_viscoelasticity, its estimates 1.7 and 0.9 standard errors from these values.
 INFUSION_CREEP = {"viscoelastic_fraction": 3.0, "viscoelastic_time_s": 60.0}
 
 
