@@ -10,7 +10,7 @@ import pytest
 from bio2haptic.diagnose.fit import Model, Problem
 from bio2haptic.diagnose.subjects import Free
 from bio2haptic.diagnose.locate import noise_model
-from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line, ar1_correlated
+from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line, ar1_correlated, diagnosis_uncertainty
 from kernel.validation import ParameterError
 
 
@@ -20,8 +20,9 @@ class Polynomial:
     kind = "test"
     free_mechanism = {}
 
-    def __init__(self, log_slope: bool = False):
-        self.free_nominal = (Free("slope_N_m", 0.1, 10.0, log=log_slope), Free("curvature_N_m2", -5.0, 5.0, log=False))
+    def __init__(self, log_slope: bool = False, hold_curvature: bool = False):
+        self.free_nominal = (Free("slope_N_m", 0.1, 10.0, log=log_slope),
+                             Free("curvature_N_m2", -5.0, 5.0, log=False, in_candidates=not hold_curvature))
 
     def prepare(self, recording):
         return recording.table["x_m"].to_numpy()
@@ -104,6 +105,19 @@ def test_intervals_hold_the_true_value_95_times_in_100_under_correlated_noise():
         low, high = standard_errors(problem, _fitted(problem, beta))["params"]["slope_N_m"]["interval_95"]
         held.append(low <= 2.5 <= high)
     assert 0.90 <= np.mean(held) <= 0.99
+
+
+def test_an_improved_fits_intervals_are_marginal_over_the_shape_it_held():
+    """A candidate's fit holds the nominal shape (here the curvature) at the nominal refit's value;
+    its slope's interval must still carry the curvature's uncertainty, which it trades off with."""
+    problem = Problem(Polynomial(hold_curvature=True), _recording(), None)
+    beta, cov, _ = _least_squares(problem)
+    model = _fitted(problem, beta)
+    errors = diagnosis_uncertainty(problem, model, model)
+    improved, baseline = errors["improved"]["params"], errors["baseline"]["params"]
+    assert set(improved) == {"slope_N_m", "curvature_N_m2"}
+    assert improved["slope_N_m"]["standard_error"] == pytest.approx(np.sqrt(cov[1, 1]), rel=1e-8)
+    assert improved["slope_N_m"] == baseline["slope_N_m"]
 
 
 def test_a_log_scaled_parameter_gets_the_delta_method_factor():

@@ -115,15 +115,15 @@ def physical(item, value: float, se_unit: float) -> dict:
     return {"value": value, "standard_error": se, "interval_95": [value - Z95 * se, value + Z95 * se], "fixed": True}
 
 
-def fitted_items(problem, model, held=()) -> list:
-    """The parameters of ``model`` that its fit moved smoothly: not event scans, not switched off, not held."""
+def fitted_items(problem, model) -> list:
+    """The parameters of ``model`` that its fit moved smoothly: not event scans, not switched off."""
     refined = refine_flags(problem.subject.scans(problem.prepared), late_scans(problem.subject, problem.prepared, {}))
     return [item for item in free_parameters(problem.subject, model.mechanisms)
-            if refined.get(item.name, True) and item.name not in held
+            if refined.get(item.name, True)
             and not (getattr(item, "vanish", False) and model.values.get(item.name, 1.0) == 0.0)]
 
 
-def standard_errors(problem, model, held=(), rho: float | None = None) -> dict:
+def standard_errors(problem, model, rho: float | None = None) -> dict:
     """Standard errors of ``model``'s fitted parameters on ``problem``'s fitted samples.
 
     Parameters
@@ -132,8 +132,6 @@ def standard_errors(problem, model, held=(), rho: float | None = None) -> dict:
         The recording the model was fitted to.
     model : bio2haptic.diagnose.fit.Model
         The fit at its optimum.
-    held : iterable of str
-        Parameters the fit held at their start (they are left out).
     rho : float, optional
         The noise's lag-1 autocorrelation; by default the residual's (0: independent samples).
 
@@ -146,7 +144,7 @@ def standard_errors(problem, model, held=(), rho: float | None = None) -> dict:
         simulated near its optimum. The Jacobian costs 2 simulations per parameter (central
         differences with the fit's own step, one-sided at a bound).
     """
-    items = fitted_items(problem, model, held)
+    items = fitted_items(problem, model)
     mask = problem.fit_mask
 
     def residual(x):
@@ -195,11 +193,11 @@ def diagnosis_uncertainty(problem, baseline, improved=None) -> dict:
     """Standard errors of a diagnosis' refitted nominal model and, if any, of its improved model.
 
     The improved model's fit held the nominal shape parameters (``in_candidates=False``) at
-    the nominal refit's values; they are left out of its covariance.
+    the nominal refit's values. They are in its Jacobian all the same, so its intervals are
+    marginal over them; left out, the magnitudes' intervals came out as if the shape were known
+    (independent needle 7122: shaft friction ×/÷ 1.0023 against 1.036).
     """
-    held = {item.name for item in free_parameters(problem.subject, baseline.mechanisms)
-            if not getattr(item, "in_candidates", True)}
     result = {"baseline": standard_errors(problem, baseline)}
     if improved is not None:
-        result["improved"] = standard_errors(problem, improved, held)
+        result["improved"] = standard_errors(problem, improved)
     return result
