@@ -1,8 +1,9 @@
 """Standard errors of a fit's parameters from the Jacobian of its residual at the optimum.
 
-The linearised least-squares covariance, cov = σ² (JᵀJ)⁻¹ with σ² = rᵀr / (n − p)
-(Seber & Wild, *Nonlinear Regression*, Wiley 1989, §2.1; scipy's ``curve_fit`` reports the
-same with ``absolute_sigma=False``). It is taken where the fit works: on each parameter's
+The linearised least-squares covariance, for independent samples cov = σ² (JᵀJ)⁻¹ with
+σ² = rᵀr / (n − p) (Seber & Wild, *Nonlinear Regression*, Wiley 1989, §2.1; scipy's
+``curve_fit`` reports the same with ``absolute_sigma=False``), and under AR(1) noise as below.
+It is taken where the fit works: on each parameter's
 unit range (linear or logarithmic, :func:`~bio2haptic.diagnose.fit.to_unit`), with the
 sensor's offset (and gain, where it is free) profiled out as in the fit and counted in n − p.
 
@@ -11,7 +12,8 @@ drift slowly), and taken as independent they give intervals too narrow: with ρ 
 interval holds the true value about a third of the time. So the covariance is that of the
 least-squares estimate under AR(1) noise, the sandwich σ² (JᵀJ)⁻¹ JᵀRJ (JᵀJ)⁻¹ with
 R_ij = ρ^|i−j| (White 1980; Greene, *Econometric Analysis*, 7th ed., §20.5), ρ the
-residual's lag-1 autocorrelation from the same noise model the evidence uses
+lag-1 autocorrelation of the fitted samples' residual (held-out blocks between them are
+skipped), from the same noise model the evidence uses
 (:func:`~bio2haptic.diagnose.locate.noise_model`); at ρ = 0 it is σ² (JᵀJ)⁻¹.
 
 It is then mapped to physical units: a linear parameter gets a standard error in its own
