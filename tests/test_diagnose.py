@@ -160,3 +160,23 @@ def test_a_needle_warm_up_drift_of_a_few_millinewtons_is_named():
     assert case.label == ("sensor_drift",)
     result = run_case(case)
     assert result["verdict"] == "sensor_drift", result
+
+
+def test_an_infusion_recorded_in_kilopascals_is_a_nominal_misfit_for_its_unit():
+    """kPa written as Pa: the refit may fit it well (the example's creep was then named with a fraction
+    of 11), so the recording's unit hint alone gates the naming, for subjects without phases too."""
+    from bio2haptic.diagnose.engine import Model, Problem, fit_quality
+
+    subject = subject_for("infusion")
+    t = np.arange(0.0, 1200.0, 2.0)
+    pressure_Pa = 5e3 * (1.0 - np.exp(-t / 60.0)) * (t < 600.0) + 5e3 * np.exp(-(t - 600.0) / 60.0) * (t >= 600.0)
+    for scale, doubted in ((1.0, False), (1e-3, True)):
+        table = pd.DataFrame({"t_s": t, "Q_m3_s": 1e-10 * (t < 600.0), "p_Pa": scale * pressure_Pa})
+        problem = Problem(subject, check_recording(table, "infusion"), None)
+        model = Model(subject.base, {}, 0.0, problem.measured, 0.0, 0.0, np.zeros(3), 0)
+        _, reasons, suggestion = fit_quality(subject, problem, model)
+        if doubted:
+            assert reasons == ["unit suspicion: p_Pa peaks below 50 Pa: is it in kPa or mmHg?"]
+            assert "units" in suggestion
+        else:
+            assert reasons == [] and suggestion == ""

@@ -695,7 +695,7 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         where = "; ".join(f"{w.span_text()} ({w.phase}, {w.regime}, "
                           f"{100 * w.share_of_error:.0f} % of the error)" for w in shown)
         parts.append(f"The recording departs from it at {where}.")
-    elif d.improved is None:
+    elif d.improved is None and d.verdict != "nominal_misfit":
         parts.append("Its residual stays within the recording's noise.")
     else:  # the misfit sets the residual's own noise estimate, so no window stands out of it
         parts.append("No window of its residual stands out from the rest: the misfit is spread over the whole "
@@ -724,8 +724,12 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
         if d.remaining:
             parts.append("Some mismatch remains that the library does not remove.")
     elif d.verdict == "nominal_misfit":
-        parts.append("The refitted nominal model does not capture the recording's main structure, so no mechanism "
-                     "is named: " + "; ".join(d.misfit) + ". " + d.suggestion)
+        doubt_only = all(reason.startswith("unit suspicion") for reason in d.misfit)
+        lead = ("The recording's unit is in doubt, so no mechanism is named: " if doubt_only else
+                "The refitted nominal model does not capture the recording's main structure, so no mechanism is "
+                "named: ")
+        reasons = "; ".join(d.misfit)
+        parts.append(lead + reasons + ("" if reasons.endswith(("?", ".")) else ".") + " " + d.suggestion)
     elif d.verdict == "unexplained":
         parts.append("No mechanism of the library removes it clearly on held-out data: the missing physics is "
                      "outside the library (or the recording has an artefact).")

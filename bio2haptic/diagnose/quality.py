@@ -61,9 +61,20 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
     parameter at an end of its physical range. Returns (quality, reasons, suggestion); with
     any reason a mechanism is named only if the model with it passes too, else the verdict is
     ``nominal_misfit`` (engine.diagnose).
+
+    For every subject, a recording whose magnitude suggests another unit (pressure peaking
+    below 50 Pa: kPa or mmHg written as Pa; :data:`~bio2haptic.diagnose.recording.UNIT_HINTS`)
+    is a misfit too: a model refitted to it may fit well and still name physics that is the
+    unit's (a creep fraction of 11 on the example infusion written in kPa).
     """
+    recorded_units = [warning for warning in problem.recording.warnings if "is it in" in warning]
     if not hasattr(subject, "motion_phases"):
-        return {}, [], ""
+        if not recorded_units:
+            return {}, [], ""
+        return {}, ["unit suspicion: " + "; ".join(recorded_units)], (
+            "Check the recording's units and its sensor zero; if they are right, give a case whose parameter set "
+            "suits the tissue (--case) and diagnose again. No mechanism is named on a recording whose unit is in "
+            "doubt.")
     phases = subject.motion_phases(problem.recording)
     usable = problem.recording.usable
     measured, residual = problem.measured, problem.measured - model.prediction
@@ -111,7 +122,7 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
                 units.append("mN rather than N" if end == "upper" else "kN or another unit rather than N")
         elif item.name.endswith("_m"):
             units.append("mm rather than m" if end == "upper" else "another unit than m")
-    units += [warning for warning in problem.recording.warnings if "is it in" in warning]
+    units += recorded_units
     if units:
         reasons.append("unit suspicion: " + "; ".join(dict.fromkeys(units)))
     suggestion = ""
