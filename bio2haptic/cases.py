@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
 from pathlib import Path
 
-from kernel.validation import ParameterError, read_text
+from kernel.validation import ParameterError, check_known_keys, read_text
 
 from .control.registry import CONTROLLER_NAMES as CONTROLLERS
 
@@ -216,11 +216,7 @@ def find_case(name_or_path: str | Path) -> Traversable:
 def _check_section(where: str, table, allowed: set[str], required: set[str] = frozenset()) -> dict:
     if not isinstance(table, dict):
         raise ParameterError(f"{where} must be a table")
-    for key in table:
-        if key not in allowed:
-            near = difflib.get_close_matches(key, sorted(allowed), n=1)
-            raise ParameterError(f"{where}: unknown key {key!r}" + (f" (did you mean {near[0]!r}?)" if near else
-                                                                   f"; allowed: {sorted(allowed)}"))
+    check_known_keys(where, table, allowed)
     missing = sorted(required - set(table))
     if missing:
         raise ParameterError(f"{where}: missing key(s) {missing}")

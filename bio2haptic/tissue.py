@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kernel.validation import ParameterError
+from kernel.validation import ParameterError, check_known_keys
 from tissue_models.infusion import InfusionModel, InfusionParameters
 from tissue_models.needle import NeedleModel, NeedleMotion, load_needle_parameters
 from tissue_models.parameter_sets import load_parameter_set, resolve
@@ -56,11 +56,9 @@ class TissueSignal:
 def case_infusion_parameters(case: Case) -> InfusionParameters:
     """The case's infusion parameter set with its overrides applied."""
     loaded = load_parameter_set(case.infusion_parameters, InfusionParameters).values
-    try:
-        return dataclasses.replace(loaded, **case.overrides)
-    except TypeError as error:
-        names = [f.name for f in dataclasses.fields(InfusionParameters)]
-        raise ParameterError(f"case {case.name!r}: unknown parameter override ({error}); known: {names}") from None
+    check_known_keys(f"case {case.name!r}: parameter override", case.overrides,
+                     {f.name for f in dataclasses.fields(InfusionParameters)})
+    return dataclasses.replace(loaded, **case.overrides)
 
 
 def case_parameters(case: Case) -> dict:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import codecs
 import dataclasses
+import difflib
 import math
 
 import numpy as np
@@ -132,6 +133,15 @@ def check_increasing(name: str, values, unit: str, *, strict: bool = True) -> np
             f"follows {array[index - 1]:.6g}"
         )
     return array
+
+
+def check_known_keys(where: str, keys, allowed) -> None:
+    """Refuse the first key not in ``allowed``, naming the closest allowed one (a typo is the usual cause)."""
+    for key in keys:
+        if key not in allowed:
+            near = difflib.get_close_matches(str(key), sorted(allowed), n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else f"; allowed: {sorted(allowed)}"
+            raise ParameterError(f"{where}: unknown key {key!r}{hint}")
 
 
 def check_mechanisms(given, known: tuple[str, ...], model: str) -> frozenset:

@@ -86,17 +86,17 @@ def test_messages_name_the_files_rows_inside_a_window_or_a_block_average(tmp_pat
     table.loc[1500:1503, "T_Nmm"] = np.nan
     path = tmp_path / "r.csv"
     table.to_csv(path, index=False)
-    assert "rows 1500-1503 have missing values: dropped" in read_recording(path, window_s=(1001.2, 1002)).warnings
-    assert "rows 1500-1505 have missing values: dropped" in read_recording(path, decimate=3).warnings  # its blocks
-    assert "rows 1500-1503 have missing values: dropped" in read_recording(path).warnings
+    assert "lines 1502-1505 have missing values: dropped" in read_recording(path, window_s=(1001.2, 1002)).warnings
+    assert "lines 1502-1507 have missing values: dropped" in read_recording(path, decimate=3).warnings  # its blocks
+    assert "lines 1502-1505 have missing values: dropped" in read_recording(path).warnings
     table.loc[1700, "t_s"] = table.loc[1698, "t_s"]  # in a later piece; was "row 500 has 1001.7 after 1001.7"
     table.to_csv(path, index=False)
     for options in ({}, {"window_s": (1001.2, 1002.0)}, {"decimate": 4}):
-        with pytest.raises(ParameterError, match=r"strictly increasing; row 1700 has 1001.698 after 1001.699$"):
+        with pytest.raises(ParameterError, match=r"strictly increasing; line 1702 has 1001.698 after 1001.699$"):
             read_recording(path, **options)
     table.loc[1700, "t_s"], table.loc[1701, "t_s"] = 1001.7, 1001.6995  # inside one block: its mean increases
     table.to_csv(path, index=False)
-    with pytest.raises(ParameterError, match="row 1701 has 1001.6995 after 1001.7$"):
+    with pytest.raises(ParameterError, match="line 1703 has 1001.6995 after 1001.7$"):
         read_recording(path, decimate=4)
 
 
@@ -184,7 +184,7 @@ def test_a_row_without_its_time_inside_a_window_is_reported_not_dropped_unsaid(t
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read = read_recording(tmp_path / "r.csv", window_s=(1.2, 1.8))
-    assert "rows 1500-1500 have missing values: dropped" in read.warnings  # it was left out without a word
+    assert "line 1502 has missing values: dropped" in read.warnings  # it was left out without a word
     assert len(read.table) == 600
 
 

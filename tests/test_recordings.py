@@ -39,13 +39,18 @@ def test_csv_tdms_parquet_round_trip(tmp_path):
         read_recording(tmp_path / "bad.parquet")
 
 
-def test_missing_columns_and_time_order_are_errors():
+def test_missing_columns_and_time_order_are_errors(tmp_path):
     with pytest.raises(ParameterError, match=r"needs column\(s\) \['p_Pa'\]"):
         check_recording(infusion_table().drop(columns="p_Pa"), "infusion")
     table = infusion_table()
     table.loc[50, "t_s"] = 10.0
     with pytest.raises(ParameterError, match="strictly increasing; row 50"):
         check_recording(table)
+    table.loc[50, "t_s"] = 50.0
+    table.loc[3, "p_Pa"] = np.nan
+    assert "row 3 has missing values: dropped" in check_recording(table).warnings  # the table's own index
+    table.to_csv(tmp_path / "r.csv", index=False)
+    assert "line 5 has missing values: dropped" in read_recording(tmp_path / "r.csv").warnings  # the header is line 1
     with pytest.raises(ParameterError, match="u_V or i_A"):
         check_recording(pd.DataFrame({"t_s": np.arange(20.0), "F_N": 1.0, "x_m": 0.0}), "damper")
 

@@ -148,7 +148,8 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
     for start, end in _runs(~finite):
         lo, hi = t_all[max(start - 1, 0)], t_all[min(end, len(t_all) - 1)]
         excluded.append((float(lo), float(hi), f"{end - start} rows with missing values"))
-        warnings.append(f"rows {rows[start, 0]}-{rows[end - 1, 1]} have missing values: dropped")
+        first, last = rows[start, 0], rows[end - 1, 1]
+        warnings.append(f"{_rows_text(path, first, last)} {'has' if first == last else 'have'} missing values: dropped")
     data, rows = data[finite].reset_index(drop=True), rows[finite]
     t = data["t_s"].to_numpy()
     if t.size < MIN_USABLE_ROWS:
@@ -156,7 +157,7 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
     steps = np.diff(t)
     if np.any(steps <= 0):
         index = int(np.argmax(steps <= 0)) + 1
-        raise _not_increasing(where, rows[index, 0], t[index], t[index - 1])
+        raise _not_increasing(where, path, rows[index, 0], t[index], t[index - 1])
     for column, (suspicious, message) in UNIT_HINTS.items():
         if column == "F_N" and kind == "damper":
             continue  # dampers do reach kilonewtons
@@ -181,10 +182,19 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
     return Recording(kind, data, path, usable, excluded, warnings)
 
 
-def _not_increasing(where: str, row: int, t_s: float, previous_s: float) -> ParameterError:
+def _rows_text(path: Path | None, first: int, last: int | None = None) -> str:
+    """Data rows (counted from 0) as a reader finds them: a CSV file's lines (its header is line 1), otherwise
+    the table's rows."""
+    word, offset = ("line", 2) if path is not None and ".csv" in Path(path).suffixes else ("row", 0)
+    if last is None or last == first:
+        return f"{word} {first + offset}"
+    return f"{word}s {first + offset}-{last + offset}"
+
+
+def _not_increasing(where: str, path: Path | None, row: int, t_s: float, previous_s: float) -> ParameterError:
     # 10 digits: a 1 kHz recording's times past 1000 s differ in the 7th
-    return ParameterError(f"{where}: t_s [s] must be strictly increasing; row {row} has {t_s:.10g} after "
-                          f"{previous_s:.10g}")
+    return ParameterError(f"{where}: t_s [s] must be strictly increasing; {_rows_text(path, row)} has {t_s:.10g} "
+                          f"after {previous_s:.10g}")
 
 
 def read_recording(path: str | Path, kind: str | None = None, *, window_s: tuple[float, float] | None = None,
@@ -261,7 +271,7 @@ def _read_part(path: Path, kind: str | None, window_s, block: int) -> Recording:
         t_read, rows_read = np.concatenate([[last[1]], t[timed]]), np.concatenate([[last[0]], rows[timed]])
         if np.any(np.diff(t_read) <= 0):
             index = int(np.argmax(np.diff(t_read) <= 0)) + 1
-            raise _not_increasing(where, rows_read[index], t_read[index], t_read[index - 1])
+            raise _not_increasing(where, path, rows_read[index], t_read[index], t_read[index - 1])
         if window_s is not None:  # a row without its time belongs where the time before it does (reported below)
             t_before = pd.Series(np.concatenate([[last[1]], t])).ffill().to_numpy()[1:]
             inside = (t_before >= window_s[0]) & (t_before <= window_s[1])

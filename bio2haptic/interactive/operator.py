@@ -21,7 +21,6 @@ Parameter files (``parameters/hand_default.toml``) have ``[meta]``, ``[hand]`` w
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import tomllib
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from kernel.parameters import parse_meta
-from kernel.validation import ParameterError, check_positive, check_range, read_text
+from kernel.validation import ParameterError, check_known_keys, check_positive, check_range, read_text
 
 PARAMETER_DIR = Path(__file__).with_name("parameters")
 DEFAULT_OPERATOR = "hand_default"
@@ -120,14 +119,6 @@ class Operator:
         return self.intent.duration_s
 
 
-def _refuse_unknown(where: str, table: dict, allowed: set[str]) -> None:
-    for key in table:
-        if key not in allowed:
-            near = difflib.get_close_matches(key, sorted(allowed), n=1)
-            raise ParameterError(f"{where}: unknown key {key!r}" + (f" (did you mean {near[0]!r}?)" if near
-                                                                   else f"; allowed: {sorted(allowed)}"))
-
-
 def _number(where: str, table: dict, key: str, unit: str) -> float:
     if key not in table:
         raise ParameterError(f"{where}: missing key {key!r} [{unit}]")
@@ -149,14 +140,14 @@ def load_operator(name_or_path: str | Path = DEFAULT_OPERATOR) -> Operator:
     except tomllib.TOMLDecodeError as error:
         raise ParameterError(f"{path}: not valid TOML ({error})") from None
     where = str(path)
-    _refuse_unknown(where, data, {"meta", "hand", "sources", "intent"})
+    check_known_keys(where, data, {"meta", "hand", "sources", "intent"})
     for table in ("meta", "hand", "sources", "intent"):
         if not isinstance(data.get(table), dict):
             raise ParameterError(f"{where}: needs a [{table}] table")
     fields = {field.name: field.name.rsplit("_", 1)[-1] for field in dataclasses.fields(Hand)}
-    _refuse_unknown(f"{where} [hand]", data["hand"], set(fields))
+    check_known_keys(f"{where} [hand]", data["hand"], set(fields))
     values = {name: _number(f"{where} [hand]", data["hand"], name, "as named") for name in fields}
-    _refuse_unknown(f"{where} [sources]", data["sources"], set(fields))
+    check_known_keys(f"{where} [sources]", data["sources"], set(fields))
     unsourced = sorted(set(fields) - set(data["sources"]))
     if unsourced:
         raise ParameterError(f"{where} [sources]: no source for {unsourced}")
@@ -170,7 +161,7 @@ def _intent(where: str, table: dict) -> Intent:
     kind = table.get("kind")
     if kind not in INTENTS:
         raise ParameterError(f"{where}: kind must be one of {list(INTENTS)}, got {kind!r}")
-    _refuse_unknown(where, table, INTENT_KEYS[kind])
+    check_known_keys(where, table, INTENT_KEYS[kind])
     if kind in PROGRAMS:
         program = table.get("program")
         try:
