@@ -90,6 +90,8 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", type=Path, default=None, help="output folder (default: render_<case>; for several "
                         "cases render_<case>_<case>..., for --family render_<family>)")
     render.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    render.add_argument("--strict", action="store_true", help="exit code 1 when a case's verdict or the family's "
+                        "discriminability check is 'fail' (the outputs are written all the same)")
 
     play = commands.add_parser(
         "play",
@@ -212,7 +214,7 @@ def _infusion_cases(args: argparse.Namespace) -> list[Case]:
             for kappa in args.kappa for flow in args.Q]
 
 
-def _render(args: argparse.Namespace) -> None:
+def _render(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
     if sum(map(bool, (args.Q, args.cases, args.family))) > 1:
@@ -240,7 +242,7 @@ def _render(args: argparse.Namespace) -> None:
         io.refuse_overwrite([out / name for name in pipeline.RENDER_OUTPUTS], args.force)
         rendering = pipeline.render(cases[0], load_knob(args.actuator), controller=args.controller, seed=args.seed)
         _print_rendering(pipeline.write(rendering, out, force=args.force))
-        return
+        return _strict_status(args, [rendering.report["verdict"]])
     out = args.out or (Path(f"render_{args.family}") if args.family else _family_folder([case.name for case in cases]))
     io.refuse_overwrite(pipeline.family_outputs([case.name for case in cases], out), args.force)
     family = pipeline.render_family(cases, load_knob(args.actuator), controller=args.controller, seed=args.seed,
@@ -251,6 +253,15 @@ def _render(args: argparse.Namespace) -> None:
         print()
     print(f"family          {family.check.status}: {family.check.message}")
     print(f"wrote           {', '.join(str(path) for path in family.files)}")
+    return _strict_status(args, [*(rendering.report["verdict"] for rendering in family.renderings), family.check.status])
+
+
+def _strict_status(args: argparse.Namespace, statuses: list[str]) -> int:
+    """1 under --strict when any status is 'fail' (said on stderr), else 0."""
+    if args.strict and "fail" in statuses:
+        print("bio2haptic render: --strict: a check failed (see 'fail' above)", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _family_folder(names: list[str]) -> Path:

@@ -60,6 +60,10 @@ def test_the_papers_three_flows_are_not_discriminable_with_a_physical_gain(tmp_p
     assert (steps > 0).all() and (steps < 0.127).all()  # ordered, but each step below one torque JND
     assert family["flow.Q_peak_m3_s"].tolist() == [5e-11, 1e-10, 1.5e-10]  # the input the figure plots along
     assert "family          fail" in capsys.readouterr().out
+    # --strict: the same outputs, and exit code 1 for a script to act on
+    assert main(["render", "--family", "paper_infusion", "--strict", "--force"]) == 1
+    assert "--strict: a check failed" in capsys.readouterr().err
+    assert (tmp_path / "render_paper_infusion" / "family.png").exists()
 
 
 def test_render_refuses_to_overwrite_without_force(tmp_path, capsys):
