@@ -423,12 +423,13 @@ def _diagnose(args: argparse.Namespace) -> None:
         named = "(the named mechanisms)" if "+" in d.verdict else "(the named mechanism)"
         print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<20} {named:<40} "
               f"{100 * d.effect.share_of_error:4.0f} % of the error")
-    names = ["+".join(sorted(model.mechanisms - d.baseline.mechanisms))
-             + (" (every sample)" if d.every_sample and model is d.improved else "") for model, _, _ in d.candidates]
+    names = ["+".join(sorted(c.model.mechanisms - d.baseline.mechanisms))
+             + (" (every sample)" if d.every_sample and c.model is d.improved else "") for c in d.candidates]
     width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column
-    print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted")
-    for name, (model, evidence, accepted) in zip(names, d.candidates):
-        print(f"{name:<{width}} {model.rmse_holdout:14.4g} {evidence:16.1f}  {'yes' if accepted else 'no'}")
+    print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted  why")
+    for name, c in zip(names, d.candidates):
+        print(f"{name:<{width}} {c.model.rmse_holdout:14.4g} {c.evidence_nats:16.1f}  "
+              f"{'yes' if c.accepted else 'no':<8}  {c.reason}")
     print()
     print(textwrap.fill(d.explanation, 100))
     record = (diagnosis_provenance(args.recording, case=args.case, holdout_path=args.holdout)

@@ -42,7 +42,7 @@ def test_bingham_recording_needs_no_mechanism():
     assert d.verdict == "none"
     assert d.baseline.rmse_holdout < 1.1 * NOISE_N
     assert d.baseline.values["viscous_N_s_m"] == pytest.approx(2600.0, rel=0.05)  # the refit absorbed it
-    assert not any(accepted for _, _, accepted in d.candidates)
+    assert not any(c.accepted for c in d.candidates)
 
 
 def test_hidden_hysteresis_is_named_located_and_refitted(hysteretic):
@@ -59,7 +59,14 @@ def test_report_follows_the_documented_schema(hysteretic):
     assert {"kind", "verdict", "mismatch", "baseline", "candidates", "improved", "explanation"} <= set(report)
     assert set(report["mismatch"][0]) == {"t_start_s", "t_end_s", "phase", "regime", "share_of_error"}
     assert {"params", "rmse_fit", "rmse_holdout"} <= set(report["baseline"])
-    assert {"mechanism", "params", "rmse_fit", "rmse_holdout", "evidence", "accepted"} == set(report["candidates"][0])
+    assert {"mechanism", "params", "rmse_fit", "rmse_holdout", "evidence", "accepted", "reason"} == \
+        set(report["candidates"][0])
+    # every candidate says why: the named one, the other winners why not, the rest what they lacked
+    reasons = {c["mechanism"]: c["reason"] for c in report["candidates"]}
+    assert reasons["hysteresis"] == "named"
+    assert all(c["reason"] for c in report["candidates"])
+    assert all(c["reason"].startswith("not named") for c in report["candidates"]
+               if c["accepted"] and c["mechanism"] != "hysteresis")
     assert report["improved"]["mechanisms"] == ["hysteresis"]
     # hysteresis acts at every reversal: over the whole recording
     assert report["effect_window"]["t_start_s"] == 0.0 and report["effect_window"]["t_end_s"] > 5.5

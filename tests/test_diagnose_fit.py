@@ -65,7 +65,7 @@ def _held_out(residual):
 
 
 def test_a_second_mechanism_must_be_of_comparable_weight():
-    from bio2haptic.diagnose.engine import _clear_win, _second_wins
+    from bio2haptic.diagnose.engine import _clear_win, _second_shortfall
     noise = np.random.default_rng(3).normal(0.0, 1.0, 4000)
     t = np.linspace(0.0, 1.0, noise.size)
     first = 6.0 * np.sin(2 * np.pi * 3 * t)  # removes 18 per sample of squared error
@@ -74,16 +74,17 @@ def test_a_second_mechanism_must_be_of_comparable_weight():
         second = amplitude * np.cos(2 * np.pi * 5 * t)
         baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
         assert _clear_win(single, pair, (1.0, 0.0))[1]  # on its own terms, each is a clear win
-        assert _second_wins(baseline, single, pair, (1.0, 0.0)) is accepted
+        assert (_second_shortfall(baseline, single, pair, (1.0, 0.0)) == "") is accepted
     # acting apart from the first, it is of weight if it lowers the RMSE it is given by a quarter:
     # the single's (1.46 -> 1.0) yes; its own values' where those were already 1.2, no
-    assert _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: single.rmse_holdout)
-    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: 1.2)
-    assert not _second_wins(baseline, single, pair, (1.0, 0.0), apart=lambda: None)  # it acts where the first does
+    assert _second_shortfall(baseline, single, pair, (1.0, 0.0), apart=lambda: single.rmse_holdout) == ""
+    assert "removes 6 % of the held-out squared error" in _second_shortfall(baseline, single, pair, (1.0, 0.0),
+                                                                             apart=lambda: 1.2)
+    assert _second_shortfall(baseline, single, pair, (1.0, 0.0), apart=lambda: None)  # it acts where the first does
     # of weight by its share: 0.5 per sample, 44 % of a first of 1.1, with the single's RMSE down by 18 %
     first, second = 1.5 * np.sin(2 * np.pi * 3 * t), 1.0 * np.cos(2 * np.pi * 5 * t)
     baseline, single, pair = _held_out(noise + first + second), _held_out(noise + second), _held_out(noise)
-    assert _second_wins(baseline, single, pair, (1.0, 0.0))
+    assert _second_shortfall(baseline, single, pair, (1.0, 0.0)) == ""
 
 
 def test_a_second_mechanism_acts_apart_when_most_of_its_window_is_outside_the_first_ones():
@@ -99,7 +100,7 @@ def test_a_second_mechanism_acts_apart_when_most_of_its_window_is_outside_the_fi
 
 def test_a_candidate_that_fits_the_fitted_data_worse_never_wins():
     """It nests its reference: a worse fit is a failed fit, whatever it does on held-out data."""
-    from bio2haptic.diagnose.engine import _clear_win
+    from bio2haptic.diagnose.engine import _clear_win, _shortfall
     noise = np.random.default_rng(4).normal(0.0, 1.0, 2000)
     reference = dataclasses.replace(_held_out(noise + 3.0), rmse_fit=1.0)
     candidate = _held_out(noise)
@@ -107,6 +108,8 @@ def test_a_candidate_that_fits_the_fitted_data_worse_never_wins():
     assert win and evidence > 1000.0
     evidence, win = _clear_win(reference, dataclasses.replace(candidate, rmse_fit=1.01), (1.0, 0.0))
     assert not win and evidence > 1000.0  # the evidence is still reported
+    assert _shortfall(reference, dataclasses.replace(candidate, rmse_fit=1.01), (1.0, 0.0))[1] == \
+        "fits the fitted data worse than the model it extends"
 
 
 def test_a_nominal_parameter_left_at_its_bound_is_warned():
@@ -189,10 +192,11 @@ def test_a_decisive_win_is_ahead_of_every_other_physics():
     assert not win and evidence > DECISIVE_NATS  # no clear win, but decisive evidence
     for rival, named in ((fitted("tissue_relaxation", noise + 0.9 * misfit), True),  # explains a fifth
                          (fitted("tissue_relaxation", noise + 0.1 * misfit), False)):  # explains as much
-        judged = {c.model.mechanisms: c.accepted for c in _judged(subject, reference, [drift, rival],
-                                                                 (1.0, 0.0), None)}
-        assert judged[frozenset({"sensor_drift"})] is named
-        assert judged[frozenset({"tissue_relaxation"})] is False
+        judged = {c.model.mechanisms: c for c in _judged(subject, reference, [drift, rival], (1.0, 0.0), None)}
+        assert judged[frozenset({"sensor_drift"})].accepted is named
+        assert judged[frozenset({"sensor_drift"})].reason == ("decisive evidence (67.4 nats or more, ahead of the rest)"
+                                                              if named else "held-out RMSE not 10 % lower")
+        assert judged[frozenset({"tissue_relaxation"})].accepted is False
     worse_fit = fitted("sensor_drift", noise, rmse_fit=1.01)  # nests the reference and fits it worse
     assert not _judged(subject, reference, [worse_fit], (1.0, 0.0), None)[0].accepted
 
@@ -228,6 +232,7 @@ def test_a_gain_its_values_keep_with_the_mechanism_off_is_not_the_mechanisms():
         without = dataclasses.replace(_held_out(noise + share_left * misfit), rmse_fit=1.0)
         (judged,) = _judged(subject, reference, [drift], (1.0, 0.0), None, lambda model, off=without: off)
         assert judged.accepted is accepted, share_left
+        assert ("the gain is the nominal parameters'" in judged.reason) is not accepted
         assert judged.evidence_nats == alone.evidence_nats  # the ranking stays the gain over the reference
     third = dataclasses.replace(_held_out(noise + 0.3 * misfit), rmse_fit=1.0)
     evidence, win = _clear_win(third, drift, (1.0, 0.0))

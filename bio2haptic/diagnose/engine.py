@@ -163,11 +163,18 @@ def _nats(reference_residual, candidate_residual, noise: tuple[float, float]) ->
 
 
 def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[float, bool]:
-    """Evidence, and whether it is a clear win: enough evidence and a practical gain.
+    """Evidence, and whether it is a clear win: enough evidence and a practical gain (:func:`_shortfall`)."""
+    evidence, shortfall = _shortfall(reference, candidate, noise, local)
+    return evidence, not shortfall
 
-    The gain is a :data:`MIN_IMPROVEMENT` lower held-out RMSE, or, for an effect confined
-    to a few windows of the held-out residual (``local``, a mask), a :data:`MIN_LOCAL_GAIN`
-    lower squared error inside them.
+
+def _shortfall(reference: Model, candidate: Model, noise, local=None) -> tuple[float, str]:
+    """Evidence, and what keeps ``candidate`` from a clear win over ``reference`` ("" for a clear win).
+
+    A clear win has more than :data:`EVIDENCE_NATS` and a practical gain: a
+    :data:`MIN_IMPROVEMENT` lower held-out RMSE, or, for an effect confined to a few windows
+    of the held-out residual (``local``, a mask), a :data:`MIN_LOCAL_GAIN` lower squared
+    error inside them.
     """
     evidence = evidence_nats(reference, candidate, noise)
     # A candidate nests its reference: fitting the fitted data worse, it is a fit that failed,
@@ -175,12 +182,16 @@ def _clear_win(reference: Model, candidate: Model, noise, local=None) -> tuple[f
     # moved the held-out puncture by one sample and won 756 nats with the mechanism at its
     # smallest; the same values without it won as much).
     if candidate.rmse_fit > reference.rmse_fit:
-        return evidence, False
+        return evidence, "fits the fitted data worse than the model it extends"
+    if not evidence > EVIDENCE_NATS:
+        return evidence, f"evidence not above {EVIDENCE_NATS:g} nats"
     better = candidate.rmse_holdout <= (1.0 - MIN_IMPROVEMENT) * reference.rmse_holdout
     if local is not None and local.any():
         inside = np.sum(reference.holdout_residual[local] ** 2)
         better = better or np.sum(candidate.holdout_residual[local] ** 2) <= (1.0 - MIN_LOCAL_GAIN) * inside
-    return evidence, bool(evidence > EVIDENCE_NATS and better)
+    if not better:
+        return evidence, f"held-out RMSE not {100 * MIN_IMPROVEMENT:.0f} % lower"
+    return evidence, ""
 
 
 def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> list[Candidate]:
@@ -189,8 +200,12 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
     recording is not named on it."""
     if not misfit:
         return candidates
-    return [c._replace(accepted=c.accepted and not fit_quality(problem.subject, problem, c.model)[1])
-            for c in candidates]
+    out = []
+    for c in candidates:
+        if c.accepted and fit_quality(problem.subject, problem, c.model)[1]:
+            c = c._replace(accepted=False, reason="the model with it still fails the fit-quality gate")
+        out.append(c)
+    return out
 
 
 def _ranked(problem: Problem, baseline: Model, fitted: list, noise, local, misfit: list) -> tuple[list, list]:
@@ -218,17 +233,23 @@ def _judged(subject, reference: Model, fitted: list, noise, local, off=None) -> 
     """
     judged = []
     for model in fitted:
-        evidence, win = _clear_win(reference, model, noise, local)
+        evidence, shortfall = _shortfall(reference, model, noise, local)
         # only a candidate that could be accepted is simulated with its mechanism off
-        without = off(model) if off is not None and (win or evidence >= DECISIVE_NATS) else None
+        without = off(model) if off is not None and (not shortfall or evidence >= DECISIVE_NATS) else None
         own = _earns_own(reference, model, without, noise, local)
-        judged.append((model, named(subject, model.mechanisms - reference.mechanisms), evidence, win, own))
+        judged.append((model, named(subject, model.mechanisms - reference.mechanisms), evidence, shortfall, own))
     out = []
-    for model, family, evidence, win, own in judged:
+    for model, family, evidence, shortfall, own in judged:
         decisive = (getattr(subject, "decisive_wins", False) and evidence >= DECISIVE_NATS
                     and model.rmse_fit <= reference.rmse_fit
                     and all(evidence - other >= EVIDENCE_NATS for _, rival, other, *_ in judged if rival != family))
-        out.append(Candidate(model, evidence, bool((win or decisive) and own)))
+        if shortfall and not decisive:
+            reason = shortfall
+        elif not own:
+            reason = "its values with the mechanism off predict as well: the gain is the nominal parameters'"
+        else:
+            reason = "" if not shortfall else f"decisive evidence ({DECISIVE_NATS:g} nats or more, ahead of the rest)"
+        out.append(Candidate(model, evidence, bool((not shortfall or decisive) and own), reason))
     return out
 
 
@@ -280,8 +301,10 @@ def _effect(problem: Problem, baseline: Model, improved: Model, phase) -> Window
     return effect_window(problem.recording.table["t_s"].to_numpy(), contribution, residual, phase)
 
 
-def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart=None) -> bool:
-    """Whether a pair's second mechanism is accepted over the single: a clear win, and of weight.
+def _second_shortfall(baseline: Model, single: Model, pair: Model, noise, apart=None,
+                      first_name: str = "the first mechanism") -> str:
+    """What keeps a pair's second mechanism from acceptance over the single ("" when accepted): it must
+    be a clear win, and of weight.
 
     It must remove at least :data:`MIN_SECOND_SHARE` of the held-out squared error that the
     first mechanism removed. A smaller gain is more likely the second mechanism bending to the
@@ -300,18 +323,21 @@ def _second_wins(baseline: Model, single: Model, pair: Model, noise, apart=None)
     acts over the first 24 s, where the drift does not, but its 0.71 of the single's RMSE was
     0.93 of its own values'.
     """
-    _, win = _clear_win(single, pair, noise)
+    _, shortfall = _shortfall(single, pair, noise)
+    if shortfall:
+        return f"over {first_name} alone: {shortfall}"
     first = np.sum(baseline.holdout_residual**2) - np.sum(single.holdout_residual**2)
     second = np.sum(single.holdout_residual**2) - np.sum(pair.holdout_residual**2)
-    if not win:
-        return False
     if second >= MIN_SECOND_SHARE * first:
-        return True
+        return ""
+    too_small = (f"the second mechanism removes {100 * second / first:.0f} % of the held-out squared error the "
+                 f"first removed (at least {100 * MIN_SECOND_SHARE:.0f} %, or {100 * MIN_SECOND_RMSE_GAIN:.0f} % "
+                 "lower held-out RMSE acting apart from the first)")
     # the RMSE apart is at most the single's: below a quarter of that, it cannot pass
     if apart is None or pair.rmse_holdout > (1.0 - MIN_SECOND_RMSE_GAIN) * single.rmse_holdout:
-        return False
+        return too_small
     reference = apart()
-    return bool(reference is not None and pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * reference)
+    return "" if reference is not None and pair.rmse_holdout <= (1.0 - MIN_SECOND_RMSE_GAIN) * reference else too_small
 
 
 def _apart_rmse(problem: Problem, baseline: Model, single: Model, pair: Model, phase) -> float | None:
@@ -460,7 +486,7 @@ def _seen_once(problem: Problem, baseline: Model, phase, say) -> Candidate | Non
         if window is None or not lower or evidence < DECISIVE_NATS:
             continue
         if _held_out_share(problem, window) >= HELD_OUT_ONLY and (best is None or evidence > best.evidence_nats):
-            best = Candidate(model, evidence, True)
+            best = Candidate(model, evidence, True, "fitted on every sample: a one-time event in a held-out block")
     return best
 
 
@@ -597,7 +623,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         # did nothing alone (the first mechanism's mismatch may have hidden it)
         best_single = improved
         first_family = named(subject, best_single.mechanisms - nominal)
-        for other, _, _ in sorted(candidates, key=lambda c: -c.evidence_nats):
+        for other, *_ in sorted(candidates, key=lambda c: -c.evidence_nats):
             if other is best_single:
                 continue
             (extra,) = other.mechanisms - nominal
@@ -610,12 +636,14 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                 again = problem.fit(best_single.mechanisms | {extra}, best_single.values, CANDIDATE_EVALUATIONS,
                                     hold=True)
                 pair = min(pair, again, key=lambda model: model.rmse_fit)
-            wins = _second_wins(baseline, best_single, pair, noise,
-                                functools.partial(_apart_rmse, problem, baseline, best_single, pair, phase))
+            shortfall = _second_shortfall(baseline, best_single, pair, noise,
+                                          functools.partial(_apart_rmse, problem, baseline, best_single, pair, phase),
+                                          "+".join(sorted(best_single.mechanisms - nominal)))
             off = _off(problem, best_single)
-            if wins and off is not None:  # the second mechanism's own gain
-                wins = _earns_own(best_single, pair, off(pair), noise)
-            (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise), wins)], misfit)
+            if not shortfall and off is not None and not _earns_own(best_single, pair, off(pair), noise):
+                shortfall = "its values with the second mechanism off predict as well: the gain is the shared parameters'"
+            (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise), not shortfall,
+                                                      shortfall)], misfit)
             candidates.append(judged)
             if judged.accepted and (improved is best_single or pair.rmse_holdout < improved.rmse_holdout):
                 improved = pair
@@ -648,7 +676,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         verdict = "none"
     if verdict == "unexplained":
         warnings.extend(_held_out_only(problem, mismatch))
-    diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
+    diagnosis = Diagnosis(subject.kind, verdict, baseline, _decided(candidates, improved, baseline.mechanisms), improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, warnings,
                           quality, misfit, suggestion, recording.table,
@@ -656,6 +684,27 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                           diagnosis_uncertainty(problem, baseline, improved),
                           None if improved is None else _effect(problem, baseline, improved, phase), every_sample)
     return dataclasses.replace(diagnosis, explanation=explain(diagnosis, subject, nominal, recording.measured))
+
+
+def _decided(candidates: list[Candidate], improved: Model | None, nominal) -> list[Candidate]:
+    """The accepted candidates' reasons say whether the verdict names them and, if not, why."""
+    named_evidence = next((c.evidence_nats for c in candidates if c.model is improved), None)
+    out = []
+    for c in candidates:
+        if c.accepted:
+            if c.model is improved:
+                decision = "named"
+            elif improved is not None and c.model.mechanisms < improved.mechanisms:
+                decision = "not named alone: the verdict names the pair it is part of"
+            elif len(c.model.mechanisms - nominal) > 1:
+                decision = "not named: the named pair predicts the held-out data better"
+            elif named_evidence is not None and c.evidence_nats > named_evidence:
+                decision = f"not named: a further form, and a first form comes within {EVIDENCE_NATS:g} nats"
+            else:
+                decision = "not named: less evidence than the named"
+            c = c._replace(reason=decision + (f"; {c.reason}" if c.reason else ""))
+        out.append(c)
+    return out
 
 
 def named(subject, mechanisms) -> str:

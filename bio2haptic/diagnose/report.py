@@ -132,11 +132,12 @@ def report_dict(d: Diagnosis, provenance: dict | None = None) -> dict:
     """The JSON report of a diagnosis (with its provenance, when given)."""
     nominal = d.baseline.mechanisms
     candidates = []
-    for model, evidence, accepted in d.candidates:
-        entry = _model_entry(model, nominal)
+    for c in d.candidates:
+        entry = _model_entry(c.model, nominal)
         candidates.append({"mechanism": "+".join(entry["mechanisms"]), "params": entry["params"],
                            "rmse_fit": entry["rmse_fit"], "rmse_holdout": entry["rmse_holdout"],
-                           "evidence": evidence if np.isfinite(evidence) else None, "accepted": accepted})
+                           "evidence": c.evidence_nats if np.isfinite(c.evidence_nats) else None,
+                           "accepted": c.accepted, "reason": c.reason})
     return {
         "kind": d.kind,
         "verdict": d.verdict,

@@ -36,3 +36,4 @@ class Candidate(NamedTuple):
     model: object  # engine.Model
     evidence_nats: float  # log-likelihood gain over the nominal refit on held-out data
     accepted: bool  # whether it clearly wins on held-out data
+    reason: str = ""  # in words: why it is not accepted, or whether the verdict names it
