@@ -142,7 +142,7 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="actuator parameter set for --model (default: mrf_knob)")
     identify.add_argument("--pwm-hz", type=float, default=10_000.0, help="carrier for --model [Hz] (default 10000)")
     identify.add_argument("--out", type=Path, default=Path("hhc_tables.toml"), help="output TOML (default hhc_tables.toml)")
-    identify.add_argument("--figure", type=Path, default=None, help="also write a figure of sweeps and curves (PNG)")
+    identify.add_argument("--figure", type=Path, default=None, help="also write a figure of sweeps and curves (.png, .pdf, .svg, .jpg)")
     identify.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     diagnosis = commands.add_parser(
@@ -162,7 +162,7 @@ def _build_parser() -> argparse.ArgumentParser:
                            help="average the recording in blocks of N samples first (recordings over "
                            "1 000 000 rows need it or --window)")
     diagnosis.add_argument("--json", type=Path, help="write the report as JSON here")
-    diagnosis.add_argument("--figure", type=Path, help="write the figure (PNG) here")
+    diagnosis.add_argument("--figure", type=Path, help="write the figure here (.png, .pdf, .svg, .jpg)")
     diagnosis.add_argument("--force", action="store_true", help="overwrite existing outputs")
     cli_batch.add_diagnose_batch(commands)
     cli_batch.add_sweep(commands)

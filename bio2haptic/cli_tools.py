@@ -47,16 +47,21 @@ def _cases(args: argparse.Namespace) -> None:
         return
     if not args.name:
         raise ValueError("'bio2haptic cases show' needs a case name")
+    from .tissue import case_scaling
+
     case = load_case(args.name)
     print(f"{case.name}: {case.title}\n\n{case.context}\n")
     print(f"kind            {case.kind}")
     if case.kind != "needle":
-        print(f"infusion        {case.infusion_parameters}, overrides {case.overrides or 'none'}, "
-              f"program {[list(step) for step in case.program]}")
+        overrides = ", ".join(f"{key} = {value:g}" for key, value in case.overrides.items()) or "none"
+        print(f"infusion        {case.infusion_parameters}, overrides: {overrides}")
+        print(f"pump program    {_program_text(case.program)}")
     if case.kind != "infusion":
-        print(f"needle          {case.needle_parameters}, motion {case.motion}")
-    print(f"scaling         {case.scaling}")
-    print(f"controller      {case.controller}; playback {case.playback_s or 'real time'}")
+        motion = ", ".join(f"{key} = {value:g}" for key, value in case.motion.items())
+        print(f"needle          {case.needle_parameters}, motion: {motion}")
+    print(f"scaling         {case_scaling(case).describe()}")
+    print(f"controller      {case.controller}; playback "
+          f"{f'in {case.playback_s:g} s' if case.playback_s else 'real time'}")
     if case.family:
         print(f"family          {case.family} (bio2haptic render --family {case.family})")
     print("sources         " + "\n                ".join(case.sources))
@@ -64,6 +69,13 @@ def _cases(args: argparse.Namespace) -> None:
 
 
 HANDLERS["cases"] = _cases
+
+
+def _program_text(program) -> str:
+    """A pump program as words: "600 s at 1e-10 m³/s, then 600 s at 0 m³/s"."""
+    steps = [f"{duration:g} s at {start:g} m³/s" if start == end else f"{duration:g} s from {start:g} to {end:g} m³/s"
+             for duration, start, end in program]
+    return ", then ".join(steps)
 
 
 # -- example-data: recordings made by the models, for the README's commands -----------------------

@@ -145,7 +145,11 @@ def test_cases_lists_and_shows(capsys):
     assert main(["cases", "show", "full_procedure"]) == 0
     assert "procedure" in capsys.readouterr().out
     assert main(["cases", "show", "infusion_high"]) == 0
-    assert "family          paper_infusion (bio2haptic render --family paper_infusion)" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert "family          paper_infusion (bio2haptic render --family paper_infusion)" in shown
+    # the program, scaling and playback in words and units, not as Python lists
+    assert "pump program    600 s at 1.5e-10 m³/s, then 600 s at 0 m³/s" in shown
+    assert "scaling         physical: T = 20 + 56 N mm/kPa * p" in shown and "playback in 60 s" in shown
     assert main(["cases", "families"]) == 0
     families = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert sorted(families) == ["cannula_size", "needle_speed", "paper_infusion"]

@@ -558,7 +558,7 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
     started = time.perf_counter()
     say = progress or (lambda message: None)
     if recording.kind != subject.kind:
-        raise ParameterError(f"a {subject.kind} diagnosis needs a {subject.kind} recording, got {recording.kind}")
+        raise ParameterError(f"the {subject.kind} diagnosis needs a recording of that kind, got {recording.kind}")
     if holdout is not None and holdout.kind != recording.kind:
         raise ParameterError(f"the held-out recording is a {holdout.kind} recording, not {recording.kind}")
     nominal = frozenset(subject.base if nominal_mechanisms is None else nominal_mechanisms)

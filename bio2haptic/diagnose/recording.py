@@ -120,7 +120,7 @@ def _kind_columns(available, kind: str | None, where: str) -> tuple[str, list[st
     missing = [column for column in required if column not in available]
     missing += [" or ".join(group) for group in alternatives if not set(group) & set(available)]
     if missing:
-        raise ParameterError(f"{where}: a {kind} recording needs column(s) {missing}; has {list(available)}")
+        raise ParameterError(f"{where}: {'an' if kind[0] in 'aeiou' else 'a'} {kind} recording needs column(s) {missing}; has {list(available)}")
     columns = list(required) + [c for group in alternatives for c in group if c in available]
     columns += [c for c in ("omega_rad_s", "T_ref_Nmm", "temp_C") if c in available and c not in columns]
     return kind, columns
