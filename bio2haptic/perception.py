@@ -100,6 +100,7 @@ class Feature:
     before_Nmm: float
     after_Nmm: float
     duration_s: float
+    lasts: str = ""  # what ends it, when that is not plain (e.g. "to the end: it never regains its level")
 
 
 def range_check(torque_Nmm, clipped_samples: int, low: float, high: float, clipped_max_Nmm: float = 0.0) -> Check:
@@ -154,7 +155,8 @@ def feature_check(feature: Feature, thresholds: Thresholds) -> Check:
         status = PASS
     return Check(f"feature: {feature.name}", status,
                  f"{feature.before_Nmm:.1f} -> {feature.after_Nmm:.1f} N mm at {feature.t_s:.2f} s: "
-                 f"{100 * relative:.1f} % = {jnds:.1f} JND, lasting {feature.duration_s:.2f} s",
+                 f"{100 * relative:.1f} % = {jnds:.1f} JND, lasting {feature.duration_s:.2f} s"
+                 + (f" ({feature.lasts})" if feature.lasts else ""),
                  {"t_s": feature.t_s, "before_Nmm": feature.before_Nmm, "after_Nmm": feature.after_Nmm,
                   "relative_change": relative, "jnd_steps": jnds, "duration_s": feature.duration_s})
 

@@ -220,8 +220,10 @@ def features(tissue: TissueSignal, reference: TorqueReference) -> list[perceptio
         low = float(torque[after].min()) if after.any() else at(peak_time)
         recovered = t[(t > peak_time) & (torque >= at(peak_time - 1e-3) * 0.95)]
         lasting = (recovered[0] - peak_time) if recovered.size else t[-1] - peak_time
+        lasts = ("until the torque regains 95 % of its level before the drop" if recovered.size else
+                 "to the end: the torque never regains 95 % of its level before the drop")
         found.append(perception.Feature("puncture drop", peak_time / scale, at(peak_time - 1e-3), low,
-                                        max(lasting, 0.3) / scale))
+                                        max(lasting, 0.3) / scale, lasts))
     if "hold_start" in events and "hold_end" in events and "pump_start" not in events:
         found.append(perception.Feature("hold relaxation", events["hold_start"] / scale, at(events["hold_start"]),
                                         at(events["hold_end"] - 1e-3),

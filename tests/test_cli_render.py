@@ -49,6 +49,9 @@ def test_every_library_case_renders_with_a_perceptual_report(tmp_path, name):
     features = [check for check in report["checks"] if check["name"].startswith("feature")]
     assert features, "every case has salient features to check"
     assert all(check["values"]["jnd_steps"] > 1.0 for check in features)
+    for check in features:  # a drop the torque never recovers from is said to last to the end, not for its length
+        if check["name"] == "feature: puncture drop":
+            assert "(until the torque regains" in check["message"] or "(to the end: the torque never" in check["message"]
 
 
 def test_the_papers_three_flows_are_not_discriminable_with_a_physical_gain(tmp_path, capsys, monkeypatch):
