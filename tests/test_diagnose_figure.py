@@ -32,6 +32,9 @@ def test_the_figure_shows_the_phases_and_the_held_out_blocks_in_time_and_depth()
     assert {"contact", "puncture", "insertion", "hold", "retraction"} <= set(phases)
     assert [f"phase: {name}" for name in phases] == [label for label in labels(top) if label.startswith("phase")]
     assert "held out of the fits" in labels(residual)
+    # the phase strip (the top 6 % of the axis) lies above the data, not over the peak
+    low, high = top.get_ylim()
+    assert d.measured.max() < low + 0.94 * (high - low)
     assert view.get_xlabel() == "depth z [m]"
     assert "recording, held out" in labels(view)
     # every fitted sample is drawn once, in its phase's colour; the held-out ones once, grey

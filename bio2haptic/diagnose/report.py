@@ -284,6 +284,9 @@ def draw_diagnosis(d: Diagnosis):
     colours = _phase_colours(d.phase)
     _shade_held_out(top, d, None)
     _phase_strip(top, d, colours)  # after the held-out shading, so the strip keeps its colours
+    if colours:  # headroom: the strip sits above the data, not over a plateau
+        low, high = top.get_ylim()
+        top.set_ylim(low, low + (high - low) / (PHASE_STRIP[0] - 0.02))
     _shade_held_out(bottom, d, "held out of the fits")
     top.set_ylabel(unit)
     bottom.set_ylabel("residual " + unit)
