@@ -199,6 +199,11 @@ def render_figure(path: Path, case, tissue, reference, run, checks) -> None:
 
 
 def family_figure(path: Path, renderings, check, axis=None) -> None:
+    """Write :func:`draw_family` as a PNG to ``path``."""
+    draw_family(renderings, check, axis).savefig(path, dpi=120, format="png")
+
+
+def draw_family(renderings, check, axis=None):
     """References and rendered torques of several cases; their plateaus and peaks against one JND.
 
     ``axis`` (a :class:`~bio2haptic.family_axis.FamilyAxis`) places the members along the input
@@ -210,6 +215,7 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
         run = rendering.closed_loop
         left.plot(run.t_s, run.T_ref_Nmm, color=colour, lw=1.2, label=f"{rendering.case.name} reference")
         left.plot(run.t_s, run.T_Nmm, color=colour, lw=0.7, alpha=0.6)
+    left.plot([], [], color="0.4", lw=0.7, alpha=0.6, label="rendered torque (knob model), thin")
     left.set_xlabel("playback time [s]")
     left.set_ylabel("torque [N·mm]")
     left.legend(fontsize=7)
@@ -226,8 +232,9 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
         right.plot(x[order], plateaus[order], color="0.6", lw=0.8)
     right.errorbar(x, plateaus, yerr=jnd * plateaus, fmt="none", ecolor="0.4", capsize=4, lw=1.0,
                    label="plateau ± 1 JND")
-    right.scatter(x, plateaus, c=colours, zorder=3, s=28)
-    right.scatter(x, peaks, c=colours, marker="x", zorder=3, s=24, label="peak of the reference")
+    right.scatter(x, plateaus, c=colours, zorder=3, s=28, label="plateau")
+    # black, above the plateau's dot: an infusion's peak is its plateau, and a coloured cross hid in the dot
+    right.scatter(x, peaks, c="k", marker="x", zorder=4, s=24, lw=1.0, label="peak of the reference")
     levels = np.argsort(plateaus)
     for k, step in enumerate(check.values["relative_steps"]):  # each step between neighbouring levels, in JNDs
         low, high = levels[k], levels[k + 1]
@@ -237,6 +244,8 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
     if by_value:
         if axis.log:
             right.set_xscale("log")
+            right.minorticks_off()
+        right.set_xticks(x, [f"{value:.3g}" for value in x])  # the members' values, not an offset (1e-10)
         for xi, yi, name in zip(x, plateaus, names):
             right.annotate(name, (xi, yi), fontsize=6, textcoords="offset points", xytext=(4, -10), color="0.3")
         right.set_xlabel(axis.label)
@@ -248,7 +257,7 @@ def family_figure(path: Path, renderings, check, axis=None) -> None:
     right.set_title(f"discriminability: {check.status}{reason}", fontsize=8)
     right.legend(fontsize=7, loc="best")
     right.grid(alpha=0.3, which="both")
-    figure.savefig(path, dpi=120, format="png")
+    return figure
 
 
 def identification_figure(path: Path, sweeps, tables) -> None:
