@@ -315,6 +315,22 @@ def test_three_parameters_give_a_pair_plot(tmp_path, scheduler):
     assert image.shape[0] > 800 and abs(image.shape[1] / image.shape[0] - 1.0) < 0.3  # a square grid of panels
 
 
+def test_a_sweeps_axes_are_labelled_in_words_with_units_and_plain_ticks():
+    from bio2haptic.batch.sweep import _scale, axis_label
+    from bio2haptic.plots import new_figure
+
+    assert axis_label("flow_rate_m3_s") == "peak flow Q [m³/s]"
+    assert axis_label("permeability_m2") == "permeability κ [m²]"
+    assert axis_label("speed_m_s") == "insertion speed [m/s]"
+    assert axis_label("line_compliance_m3_Pa") == "line_compliance_m3_Pa"  # no label: its name, which ends in its unit
+    figure, axis = new_figure(figsize=(4.0, 3.0))
+    axis.plot([5e-11, 1.5e-10], [1.0, 2.0])
+    _scale(axis, "x", Axis("flow_rate_m3_s", 5e-11, 1.5e-10, 3, False))
+    figure.canvas.draw()
+    assert axis.xaxis.get_offset_text().get_text() == ""  # no '1e-10' at the axis' end to multiply by
+    assert "1e-10" in [label.get_text() for label in axis.get_xticklabels()]
+
+
 def _manifest(path: Path, rows: list[str]) -> Path:
     path.write_text("\n".join(["recording,holdout,kind,case", *rows]) + "\n")
     return path

@@ -37,6 +37,7 @@ import pandas as pd
 
 from bio2haptic import atomic
 from bio2haptic.cases import Case
+from bio2haptic.family_axis import LABELS
 from bio2haptic.io import refuse_overwrite
 from tissue_models.infusion import InfusionParameters
 from kernel.validation import ParameterError
@@ -72,12 +73,28 @@ class Axis:
         return self.start + (self.stop - self.start) * u
 
 
+def axis_label(name: str) -> str:
+    """A swept parameter's axis label in words with its unit ("peak flow Q [m³/s]"), else its name (which
+    ends in its unit)."""
+    key = "flow.Q_peak_m3_s" if name == FLOW else f"motion.{name}" if name in MOTION else f"infusion.{name}"
+    return LABELS.get(key, name)
+
+
+def _scale(axis, which: str, swept: Axis) -> None:
+    """A panel's scale and label along one swept parameter; linear ticks as plain numbers (5e-11, 1e-10),
+    not as multiples of an offset written at the axis' end."""
+    getattr(axis, f"set_{which}scale")("log" if swept.log else "linear")
+    getattr(axis, f"set_{which}label")(axis_label(swept.name))
+    if not swept.log:
+        from matplotlib.ticker import FuncFormatter
+
+        getattr(axis, f"{which}axis").set_major_formatter(FuncFormatter(lambda value, _: f"{value:.3g}"))
+
+
 def _label_plane(axis, x, y) -> None:
     """Scales and labels of a two-parameter panel."""
-    axis.set_xscale("log" if x.log else "linear")
-    axis.set_yscale("log" if y.log else "linear")
-    axis.set_xlabel(x.name)
-    axis.set_ylabel(y.name)
+    _scale(axis, "x", x)
+    _scale(axis, "y", y)
 
 
 def parameter_names(case: Case) -> list[str]:
@@ -341,12 +358,13 @@ def _pair_plot(ok: pd.DataFrame, axes: list[Axis], new_figure) -> list:
             axis = grid[row][column]
             if row == column:
                 axis.plot(ok[x.name], ok["plateau_Nmm"], "o", ms=3)
-                axis.set_xscale("log" if x.log else "linear")
+                _scale(axis, "x", x)
                 axis.set_ylabel("plateau [N·mm]", fontsize=8)
             else:
                 points = axis.scatter(ok[x.name], ok[y.name], c=ok["plateau_Nmm"], cmap="viridis", s=12)
                 _label_plane(axis, x, y)
-            axis.set_xlabel(x.name, fontsize=8)
+                axis.yaxis.label.set_fontsize(8)
+            axis.xaxis.label.set_fontsize(8)
             axis.tick_params(labelsize=7)
     if points is not None:
         figure.colorbar(points, ax=[axis for row in grid for axis in row], label="plateau torque [N·mm]")
@@ -389,8 +407,7 @@ def sweep_figure(path: Path, case: Case, table: pd.DataFrame, axes: list[Axis], 
             if len(failed):
                 axis.plot(failed[swept.name], failed["plateau_Nmm"], "x", color="tab:red", ms=9,
                           label="a perceptual check fails")
-            axis.set_xscale("log" if swept.log else "linear")
-            axis.set_xlabel(swept.name)
+            _scale(axis, "x", swept)
             axis.grid(alpha=0.3)
         panels[0].set_ylabel("torque [N·mm]")
         panels[0].legend(fontsize=8)
