@@ -19,7 +19,8 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")  # a figure's format
 
 
 PHASE_COLOURS = {"contact": "tab:orange", "puncture": "tab:red", "insertion": "tab:green", "hold": "tab:purple",
-                 "retraction": "tab:brown", "infusion": "tab:blue", "relaxation": "tab:cyan"}
+                 "retraction": "tab:brown", "infusion": "tab:blue", "relaxation": "tab:cyan",
+                 "backflow": "tab:olive", "withdrawal": "tab:pink"}  # the last two: an interactive syringe
 
 
 def check_figure_path(path: str | Path) -> Path:

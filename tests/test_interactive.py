@@ -142,6 +142,14 @@ def test_passivity_is_reported_where_the_tissue_would_push_back(default_play):
     assert np.all(run["unrenderable"][inserting] == 0)
 
 
+def test_the_figure_names_every_phase_and_the_hand_torque():
+    played = play.simulate(load_case("infusion_interactive"), load_operator("hand_syringe"))
+    motion, phases, *_ = play.draw_play(played).axes
+    shaded = {text.get_text() for text in phases.get_legend().get_texts()}
+    assert shaded == set(played.table["phase"])  # backflow and withdrawal too, not only infusion and relaxation
+    assert "hand torque" in [text.get_text() for text in motion.get_legend().get_texts()]
+
+
 def test_play_writes_all_outputs(tmp_path, capsys):
     operator = operator_file(tmp_path, "short", {PROGRAM_LINE: program(1.5, 0.002)})
     assert cli.main(["play", "needle_interactive", "--operator", str(operator), "--out", str(tmp_path / "out")]) == 0

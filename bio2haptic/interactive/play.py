@@ -256,6 +256,11 @@ def play_case(case: Case, out_dir: Path, *, operator: str | Path | None = None, 
 
 
 def figure(path: Path, played: Play) -> None:
+    """Write :func:`draw_play` as a PNG to ``path``."""
+    draw_play(played).savefig(path, dpi=110)
+
+
+def draw_play(played: Play):
     """Operator motion, depth (or infused volume) and phases, force (or pressure), torque (rendered,
     reference, unrenderable)."""
     from ..plots import PHASE_COLOURS, new_figure
@@ -269,7 +274,8 @@ def figure(path: Path, played: Play) -> None:
     twin = axes[0].twinx()
     twin.plot(t, table["hand_Nmm"], color="tab:gray", lw=0.8, label="hand torque")
     twin.set_ylabel("hand torque [N mm]")
-    axes[0].legend(loc="upper left")
+    lines = axes[0].get_lines() + twin.get_lines()  # one legend for both scales
+    axes[0].legend(lines, [line.get_label() for line in lines], loc="upper left", fontsize=8)
     syringe = played.report["mapping"]["mode"] == "syringe"
     axes[1].plot(t, 1e9 * table["V_m3"] if syringe else 1e3 * table["z_m"], color="k")
     phases = table["phase"].to_numpy()
@@ -298,4 +304,4 @@ def figure(path: Path, played: Play) -> None:
     summary = ", ".join(f"{check['name']} {check['status']}" for check in played.report["checks"])
     fig.suptitle(f"{played.case.name}: interactive {'syringe' if syringe else 'needle'} driver — unrenderable "
                  f"share {100 * share:.1f} %\n{summary}", fontsize=9)
-    fig.savefig(path, dpi=110)
+    return fig
