@@ -417,11 +417,11 @@ def _diagnose(args: argparse.Namespace) -> None:
     if d.suggestion:
         print(f"suggestion      {d.suggestion}")
     for window in significant(d.mismatch)[:5]:
-        print(f"mismatch        {window.span_text()}  {window.phase or '':<20} "
+        print(f"mismatch        {window.span_text()}  {window.phase or '':<26} "
               f"{window.regime:<40} {100 * window.share_of_error:4.0f} % of the error")
     if d.effect is not None:
         named = "(the named mechanisms)" if "+" in d.verdict else "(the named mechanism)"
-        print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<20} {named:<40} "
+        print(f"acts over       {d.effect.span_text()}  {d.effect.phase or '':<26} {named:<40} "
               f"{100 * d.effect.share_of_error:4.0f} % of the error")
     names = ["+".join(sorted(c.model.mechanisms - d.baseline.mechanisms))
              + (" (every sample)" if d.every_sample and c.model is d.improved else "") for c in d.candidates]

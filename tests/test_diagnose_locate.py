@@ -78,3 +78,13 @@ def test_a_mechanisms_window_spans_where_its_contribution_exceeds_a_tenth_of_its
     inside = t >= window.t_start_s
     assert window.share_of_error == pytest.approx(np.sum(residual[inside] ** 2) / np.sum(residual**2))
     assert effect_window(t, np.where(t < 30.0, np.nan, 0.0), residual) is None  # it contributes nothing
+
+
+def test_a_window_over_alternating_phases_is_named_after_both():
+    """A damper's cycles: a whole-record window is 'extension and compression', not whichever has a sample more."""
+    t = np.linspace(0.0, 4.0, 4000)
+    cycles = np.where(np.sin(2 * np.pi * t) >= 0.0, "extension", "compression")
+    contribution = np.ones_like(t)
+    assert effect_window(t, contribution, contribution, cycles).phase == "extension and compression"
+    mostly = np.where(t < 3.0, "hold", "retraction")  # three quarters in one phase: that phase
+    assert effect_window(t, contribution, contribution, mostly).phase == "hold"

@@ -768,7 +768,10 @@ def explain(d: Diagnosis, subject, nominal, unit_column: str) -> str:
                          "nominal model's).")
         if d.effect is not None:
             acting = "They act" if several else "It acts"
-            parts.append(f"{acting} over {d.effect.span_text()} (mostly in the {d.effect.phase} phase), which "
+            phase = d.effect.phase
+            where = ("" if not phase else f" (across the phases {phase})" if " and " in phase
+                     else f" (mostly in the phase '{phase}')")
+            parts.append(f"{acting} over {d.effect.span_text()}{where}, which "
                          f"holds {100 * d.effect.share_of_error:.0f} % of the nominal model's squared error.")
         if d.remaining:
             parts.append("Some mismatch remains that the library does not remove.")

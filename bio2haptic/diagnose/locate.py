@@ -107,12 +107,21 @@ def effect_window(t_s, contribution, residual, phase=None) -> Window | None:
                   float(squared[start:end].sum() / (squared.sum() or 1.0)))
 
 
+MOSTLY_ONE_PHASE = 0.6  # a window is named after one phase when it holds this share of its samples ...
+SHARED_PHASE = 0.2  # ... else after every phase holding this share ("extension and compression")
+
+
 def _most_common(phase, start: int, end: int) -> str | None:
-    """The most common phase label of samples ``start:end`` (None without labels)."""
+    """The phase label of samples ``start:end``: the most common one, or, where none holds most of them
+    (a damper's cycles), the common ones joined by "and"; None without labels."""
     if phase is None or end <= start:
         return None
-    values, counts = np.unique(np.asarray(phase, dtype=object)[start:end].astype(str), return_counts=True)
-    return str(values[np.argmax(counts)])
+    values, first, counts = np.unique(np.asarray(phase, dtype=object)[start:end].astype(str), return_index=True,
+                                      return_counts=True)
+    shares = counts / counts.sum()
+    if shares.max() >= MOSTLY_ONE_PHASE:
+        return str(values[np.argmax(counts)])
+    return " and ".join(str(values[i]) for i in np.argsort(first) if shares[i] >= SHARED_PHASE)  # in order of time
 
 
 LINE_NEIGHBOURS = 10  # ordinates on each side that set the local spectral level
