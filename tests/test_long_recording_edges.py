@@ -86,9 +86,9 @@ def test_messages_name_the_files_rows_inside_a_window_or_a_block_average(tmp_pat
     table.loc[1500:1503, "T_Nmm"] = np.nan
     path = tmp_path / "r.csv"
     table.to_csv(path, index=False)
-    assert "lines 1502-1505 have missing values: dropped" in read_recording(path, window_s=(1001.2, 1002)).warnings
-    assert "lines 1502-1507 have missing values: dropped" in read_recording(path, decimate=3).warnings  # its blocks
-    assert "lines 1502-1505 have missing values: dropped" in read_recording(path).warnings
+    assert "lines 1502-1505 have missing or infinite values: dropped" in read_recording(path, window_s=(1001.2, 1002)).warnings
+    assert "lines 1502-1507 have missing or infinite values: dropped" in read_recording(path, decimate=3).warnings  # its blocks
+    assert "lines 1502-1505 have missing or infinite values: dropped" in read_recording(path).warnings
     table.loc[1700, "t_s"] = table.loc[1698, "t_s"]  # in a later piece; was "row 500 has 1001.7 after 1001.7"
     table.to_csv(path, index=False)
     for options in ({}, {"window_s": (1001.2, 1002.0)}, {"decimate": 4}):
@@ -184,7 +184,7 @@ def test_a_row_without_its_time_inside_a_window_is_reported_not_dropped_unsaid(t
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read = read_recording(tmp_path / "r.csv", window_s=(1.2, 1.8))
-    assert "line 1502 has missing values: dropped" in read.warnings  # it was left out without a word
+    assert "line 1502 has missing or infinite values: dropped" in read.warnings  # it was left out without a word
     assert len(read.table) == 600
 
 

@@ -48,9 +48,9 @@ def test_missing_columns_and_time_order_are_errors(tmp_path):
         check_recording(table)
     table.loc[50, "t_s"] = 50.0
     table.loc[3, "p_Pa"] = np.nan
-    assert "row 3 has missing values: dropped" in check_recording(table).warnings  # the table's own index
+    assert "row 3 has missing or infinite values: dropped" in check_recording(table).warnings  # the table's own index
     table.to_csv(tmp_path / "r.csv", index=False)
-    assert "line 5 has missing values: dropped" in read_recording(tmp_path / "r.csv").warnings  # the header is line 1
+    assert "line 5 has missing or infinite values: dropped" in read_recording(tmp_path / "r.csv").warnings  # the header is line 1
     with pytest.raises(ParameterError, match="u_V or i_A"):
         check_recording(pd.DataFrame({"t_s": np.arange(20.0), "F_N": 1.0, "x_m": 0.0}), "damper")
 
@@ -83,3 +83,21 @@ def test_unit_slips_are_warned():
     table = infusion_table()
     table["p_Pa"] = table.p_Pa / 1000.0  # given in kPa
     assert any("kPa" in warning for warning in check_recording(table).warnings)
+
+
+@pytest.mark.parametrize("kind, change, doubt", [
+    ("infusion", lambda t: t.assign(p_Pa=-t.p_Pa), "is its sign flipped?"),
+    ("infusion", lambda t: t.assign(t_s=t.t_s * 1000.0 * 1000.0), "t_s spans more than two days: is it in ms?"),
+    ("damper", lambda t: t.assign(x_m=t.x_m * 1000.0), "x_m exceeds 0.5 m: is it in mm?"),
+    ("damper", lambda t: t.assign(i_A=t.i_A * 1000.0), "i_A exceeds 10 A: is it in mA?"),
+    ("damper", lambda t: t.assign(v_m_s=t.v_m_s * 1000.0), "v_m_s exceeds 10 m/s: is it in mm/s?"),
+])
+def test_magnitudes_of_another_unit_or_sign_put_the_unit_in_doubt(kind, change, doubt):
+    from bio2haptic.diagnose.recording import UNIT_DOUBTS
+    t = np.arange(400) * 0.01
+    tables = {"infusion": infusion_table(),
+              "damper": pd.DataFrame({"t_s": t, "i_A": 1.0, "x_m": 0.01 * np.sin(t), "v_m_s": 0.05 * np.cos(t),
+                                      "F_N": 500.0 * np.cos(t)})}
+    assert not [w for w in check_recording(tables[kind], kind).warnings if w in UNIT_DOUBTS]  # as recorded: no doubt
+    doubts = [w for w in check_recording(change(tables[kind]), kind).warnings if w in UNIT_DOUBTS]
+    assert len(doubts) == 1 and doubt in doubts[0]

@@ -202,8 +202,9 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
         return candidates
     out = []
     for c in candidates:
-        if c.accepted and fit_quality(problem.subject, problem, c.model)[1]:
-            c = c._replace(accepted=False, reason="the model with it still fails the fit-quality gate")
+        reasons = fit_quality(problem.subject, problem, c.model)[1] if c.accepted else []
+        if reasons:
+            c = c._replace(accepted=False, reason=f"the model with it still fails the fit-quality gate: {'; '.join(reasons)}")
         out.append(c)
     return out
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from .fit import Model, Problem, to_unit
 from .locate import noise_model
+from .recording import UNIT_DOUBTS
 
 BOUND_UNITS = 0.01  # a refitted parameter this close to an end of its (log) range is at its bound
 
@@ -63,11 +64,11 @@ def fit_quality(subject, problem: Problem, model: Model) -> tuple[dict, list, st
     ``nominal_misfit`` (engine.diagnose).
 
     For every subject, a recording whose magnitude suggests another unit (pressure peaking
-    below 50 Pa: kPa or mmHg written as Pa; :data:`~bio2haptic.diagnose.recording.UNIT_HINTS`)
+    below 50 Pa: kPa or mmHg written as Pa; a sign flipped; :data:`~bio2haptic.diagnose.recording.UNIT_HINTS`)
     is a misfit too: a model refitted to it may fit well and still name physics that is the
     unit's (a creep fraction of 11 on the example infusion written in kPa).
     """
-    recorded_units = [warning for warning in problem.recording.warnings if "is it in" in warning]
+    recorded_units = [warning for warning in problem.recording.warnings if warning in UNIT_DOUBTS]
     if not hasattr(subject, "motion_phases"):
         if not recorded_units:
             return {}, [], ""

@@ -40,13 +40,25 @@ MAX_ROWS = 1_000_000
 CHUNK_ROWS = 250_000  # rows parsed at a time when a recording is read in part
 
 # magnitudes beyond which a column is almost certainly in another unit
-UNIT_HINTS = {
-    "p_Pa": (lambda v: 0 < np.nanmax(np.abs(v)) < 50.0, "p_Pa peaks below 50 Pa: is it in kPa or mmHg?"),
-    "z_m": (lambda v: np.nanmax(np.abs(v)) > 1.0, "z_m exceeds 1 m: is it in mm?"),
-    "F_N": (lambda v: np.nanmax(np.abs(v)) > 1e3, "F_N exceeds 1 kN: is it in mN?"),
-    "T_Nmm": (lambda v: 0 < np.nanmax(np.abs(v)) < 1.0, "T_Nmm peaks below 1 N mm: is it in N m?"),
-    "Q_m3_s": (lambda v: np.nanmax(np.abs(v)) > 1e-6, "Q_m3_s exceeds 1e-6 m^3/s: is it in uL/min?"),
-}
+# (kinds or None for every kind, columns, test on the table, message): magnitudes that point to another
+# unit or a flipped sign. Each fails the fit-quality gate (quality.fit_quality).
+UNIT_HINTS = (
+    (None, ("p_Pa",), lambda d: 0 < np.nanmax(np.abs(d["p_Pa"])) < 50.0, "p_Pa peaks below 50 Pa: is it in kPa or mmHg?"),
+    (("infusion",), ("p_Pa",), lambda d: np.nanmedian(d["p_Pa"]) < -50.0,
+     "p_Pa is mostly below zero (its median under -50 Pa) while the pump pushes: is its sign flipped?"),
+    (None, ("z_m",), lambda d: np.nanmax(np.abs(d["z_m"])) > 1.0, "z_m exceeds 1 m: is it in mm?"),
+    (("needle", "actuator"), ("F_N",), lambda d: np.nanmax(np.abs(d["F_N"])) > 1e3, "F_N exceeds 1 kN: is it in mN?"),
+    (None, ("T_Nmm",), lambda d: 0 < np.nanmax(np.abs(d["T_Nmm"])) < 1.0, "T_Nmm peaks below 1 N mm: is it in N m?"),
+    (None, ("Q_m3_s",), lambda d: np.nanmax(np.abs(d["Q_m3_s"])) > 1e-6, "Q_m3_s exceeds 1e-6 m^3/s: is it in uL/min?"),
+    # an infusion of two days, a needle insertion of an hour: milliseconds written as seconds
+    (("infusion",), ("t_s",), lambda d: np.ptp(d["t_s"]) > 2 * 86400.0, "t_s spans more than two days: is it in ms?"),
+    (("needle",), ("t_s",), lambda d: np.ptp(d["t_s"]) > 3600.0, "t_s spans more than an hour: is it in ms?"),
+    # MR dampers stroke centimetres at up to a few m/s on coils of a few amperes
+    (("damper",), ("x_m",), lambda d: np.nanmax(np.abs(d["x_m"])) > 0.5, "x_m exceeds 0.5 m: is it in mm?"),
+    (("damper",), ("v_m_s",), lambda d: np.nanmax(np.abs(d["v_m_s"])) > 10.0, "v_m_s exceeds 10 m/s: is it in mm/s?"),
+    (("damper",), ("i_A",), lambda d: np.nanmax(np.abs(d["i_A"])) > 10.0, "i_A exceeds 10 A: is it in mA?"),
+)
+UNIT_DOUBTS = frozenset(message for *_, message in UNIT_HINTS)  # the warnings that put a recording's unit in doubt
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,7 +161,8 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
         lo, hi = t_all[max(start - 1, 0)], t_all[min(end, len(t_all) - 1)]
         excluded.append((float(lo), float(hi), f"{end - start} rows with missing values"))
         first, last = rows[start, 0], rows[end - 1, 1]
-        warnings.append(f"{_rows_text(path, first, last)} {'has' if first == last else 'have'} missing values: dropped")
+        warnings.append(f"{_rows_text(path, first, last)} {'has' if first == last else 'have'} missing or infinite "
+                        "values: dropped")
     data, rows = data[finite].reset_index(drop=True), rows[finite]
     t = data["t_s"].to_numpy()
     if t.size < MIN_USABLE_ROWS:
@@ -158,10 +171,8 @@ def check_recording(table: pd.DataFrame, kind: str | None = None, path: Path | N
     if np.any(steps <= 0):
         index = int(np.argmax(steps <= 0)) + 1
         raise _not_increasing(where, path, rows[index, 0], t[index], t[index - 1])
-    for column, (suspicious, message) in UNIT_HINTS.items():
-        if column == "F_N" and kind == "damper":
-            continue  # dampers do reach kilonewtons
-        if column in data and suspicious(data[column].to_numpy()):
+    for kinds, needed, suspicious, message in UNIT_HINTS:
+        if (kinds is None or kind in kinds) and set(needed) <= set(data) and suspicious(data):
             warnings.append(message)
     measured = data[KINDS[kind].measured].to_numpy()
     usable = np.ones(t.size, dtype=bool)

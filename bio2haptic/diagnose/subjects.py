@@ -182,8 +182,11 @@ class InfusionSubject(Subject):
         t = recording.table["t_s"].to_numpy()
         flow = np.clip(recording.table["Q_m3_s"].to_numpy(), 0.0, None)
         pumping = float(np.mean(flow[flow > 0.0])) if np.any(flow > 0.0) else 0.0
-        return {"t": t - t[0], "schedule": FlowSchedule.from_series(t - t[0], flow), "pumping_m3_s": pumping,
-                "solved": output_samples(t - t[0], flow)}
+        try:
+            schedule = FlowSchedule.from_series(t - t[0], flow)
+        except ParameterError as error:  # say which file and column the value came from
+            raise ParameterError(f"{recording.path or 'recording'}: column Q_m3_s: {error}") from None
+        return {"t": t - t[0], "schedule": schedule, "pumping_m3_s": pumping, "solved": output_samples(t - t[0], flow)}
 
     def grid_points(self, values: dict, items, mechanisms, prepared: dict):
         """A leak's joint grid placed on the recording: its share of the flow and its opening at the plateau.
