@@ -426,9 +426,11 @@ def _diagnose(args: argparse.Namespace) -> None:
     names = ["+".join(sorted(c.model.mechanisms - d.baseline.mechanisms))
              + (" (every sample)" if d.every_sample and c.model is d.improved else "") for c in d.candidates]
     width = max([40, *(len(name) + 1 for name in names)])  # a pair of long names stays in its column
-    print(f"{'candidate':<{width}} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted  why")
+    # the fitted RMSE beside the held-out one: a candidate must fit no worse than the model it extends
+    print(f"{'candidate':<{width}} {'fit RMSE':>10} {'held-out RMSE':>14} {'evidence [nats]':>16}  accepted  why")
+    print(f"{'(nominal model)':<{width}} {d.baseline.rmse_fit:10.4g} {d.baseline.rmse_holdout:14.4g}")
     for name, c in zip(names, d.candidates):
-        print(f"{name:<{width}} {c.model.rmse_holdout:14.4g} {c.evidence_nats:16.1f}  "
+        print(f"{name:<{width}} {c.model.rmse_fit:10.4g} {c.model.rmse_holdout:14.4g} {c.evidence_nats:16.1f}  "
               f"{'yes' if c.accepted else 'no':<8}  {c.reason}")
     print()
     print(textwrap.fill(d.explanation, 100))
