@@ -10,6 +10,7 @@ command's arguments and help texts; the rig, batch and tool commands are in thei
 from __future__ import annotations
 
 import argparse
+import difflib
 import dataclasses
 import os
 import re
@@ -467,9 +468,23 @@ def _interrupted(command: str, interruption: interrupts.Interrupted) -> int:
     return interruption.exit_code
 
 
+def _parse(argv: list[str]) -> argparse.Namespace:
+    """The arguments; an unknown option is refused by its command, naming the closest one it has."""
+    parser = _build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        command = next(action for action in parser._actions if isinstance(action, argparse._SubParsersAction))
+        sub = command.choices[args.command]
+        names = {option.lstrip("-"): option for action in sub._actions for option in action.option_strings}
+        given = unknown[0].split("=")[0]
+        near = difflib.get_close_matches(given.lstrip("-"), names, n=1) if given.startswith("-") else []
+        sub.error(f"unrecognized arguments: {' '.join(unknown)}" + (f" (did you mean {names[near[0]]}?)" if near else ""))
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; exit code 0, 2 for bad input or a file error, 130/143 when stopped by SIGINT/SIGTERM."""
-    args = _build_parser().parse_args(joined_negative_windows(sys.argv[1:] if argv is None else argv))
+    args = _parse(joined_negative_windows(sys.argv[1:] if argv is None else argv))
     if args.command in OWN_INTERRUPT_HANDLING:
         return _main(args)
     with interrupts.handled():

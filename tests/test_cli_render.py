@@ -86,6 +86,8 @@ def test_render_refuses_to_overwrite_without_force(tmp_path, capsys):
     (["render", "--Q", "1e-10"], "--kappa"),
     (["render", "--Q", "1e-10", "--kappa", "1e-17", "--params", "nonexistent"], "unknown parameter set"),
     (["render", "infusion_mediun"], "did you mean infusion_medium"),
+    (["render", "needle_fast", "--forse"], "render: error: unrecognized arguments: --forse (did you mean --force?) "
+                                           "(see bio2haptic render --help)"),
     (["render", "--Q", "1e-10", "--kappa", "1e-17", "--set", "youngs_modulis_Pa=1400"],
      "unknown key 'youngs_modulis_Pa' (did you mean 'youngs_modulus_Pa'?)"),
     (["render", "--Q", "0", "--kappa", "1e-17"], "must be positive"),
