@@ -403,7 +403,10 @@ class InfusionModel:
             states = ca.vertcat(pressure, ca.SX.sym("v_out_Pa"), ca.SX.sym("v_back_Pa"))
             integrator = ca.integrator(
                 "infusion", "cvodes", {"x": states, "t": time, "ode": ode},
-                start, grid.tolist(), {"reltol": rtol, "abstol": atol_Pa, "max_num_steps": 100000},
+                start, grid.tolist(), {"reltol": rtol, "abstol": atol_Pa, "max_num_steps": 100000,
+                                       # a trial the fit makes may leave the physical range: its failure is
+                                       # raised below, not also printed by the solver (NaN warnings on stderr)
+                                       "show_eval_warnings": False, "disable_internal_warnings": True},
             )
             try:
                 ends = integrator(x0=state)["xf"]
