@@ -116,15 +116,21 @@ def family_axis(cases: list[Case]) -> FamilyAxis:
                  if not all(_same(inputs[0].get(key, missing), other.get(key, missing)) for other in inputs[1:])]
     if len(differing) != 1:
         reason = ("no input differs between the members" if not differing else
-                  f"{len(differing)} inputs differ ({', '.join(differing[:4])}{', …' if len(differing) > 4 else ''})")
-        return FamilyAxis(None, "case", None, False, f"by name: {reason}")
+                  f"{len(differing)} inputs differ ({', '.join(map(_named, differing[:4]))}"
+                  f"{', …' if len(differing) > 4 else ''})")
+        return FamilyAxis(None, "case", None, False, f"placed by name, not along one input: {reason}")
     key = differing[0]
     values = [member.get(key) for member in inputs]
     if not all(_is_number(value) for value in values):
-        return FamilyAxis(None, "case", None, False, f"by name: {key} differs but is not a number")
+        return FamilyAxis(None, "case", None, False, f"placed by name: {_named(key)} differs but is not a number")
     values = tuple(float(value) for value in values)
     log = min(values) > 0.0 and max(values) / min(values) >= LOG_SPAN
-    return FamilyAxis(key, LABELS.get(key, key), values, log, f"only {key} differs between the members")
+    return FamilyAxis(key, LABELS.get(key, key), values, log, f"only {_named(key)} differs between the members")
+
+
+def _named(key: str) -> str:
+    """An input in words where it has a label ("peak flow Q [m³/s]"), else its key."""
+    return LABELS.get(key, key)
 
 
 def family_cases(family: str, cases: list[Case] | None = None) -> list[Case]:

@@ -248,7 +248,8 @@ def draw_family(renderings, check, axis=None):
             right.minorticks_off()
         right.set_xticks(x, [f"{value:.3g}" for value in x])  # the members' values, not an offset (1e-10)
         for xi, yi, name in zip(x, plateaus, names):
-            right.annotate(name, (xi, yi), fontsize=6, textcoords="offset points", xytext=(4, -10), color="0.3")
+            right.annotate(name, (xi, yi), fontsize=6, textcoords="offset points", xytext=(0, -12), ha="center",
+                           color="0.3")  # centred below its point: the last member's name stays inside
         right.set_xlabel(axis.label)
         right.margins(x=0.15)
     else:
@@ -265,8 +266,8 @@ def identification_figure(path: Path, sweeps, tables) -> None:
     """Branches of each sweep with the backbone, and the compensation curves h_j(α)."""
     figure, (left, right) = new_figure(1, 2, figsize=(9.0, 3.8))
     for sweep, color in zip(sweeps, line_colours(len(sweeps))):
-        left.plot(sweep.alpha, sweep.rising_Nmm, color=color, lw=1.2, label=f"{sweep.frequency_Hz:g} Hz rising")
-        left.plot(sweep.alpha, sweep.falling_Nmm, color=color, lw=1.2, ls="--", label=f"{sweep.frequency_Hz:g} Hz falling")
+        left.plot(sweep.alpha, sweep.rising_Nmm, color=color, lw=1.2, label=f"{sweep.frequency_Hz:.3g} Hz rising")
+        left.plot(sweep.alpha, sweep.falling_Nmm, color=color, lw=1.2, ls="--", label=f"{sweep.frequency_Hz:.3g} Hz falling")
     left.plot(tables.backbone_alpha, tables.backbone_torque_Nmm, color="k", lw=2.0, label="backbone")
     left.set_xlabel("duty α [-]")
     left.set_ylabel("torque [N·mm]")

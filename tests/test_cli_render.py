@@ -158,7 +158,7 @@ def test_cases_lists_and_shows(capsys):
     assert main(["cases", "families"]) == 0
     families = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert sorted(families) == ["cannula_size", "needle_speed", "paper_infusion"]
-    assert "infusion_low, infusion_medium, infusion_high  (only flow.Q_peak_m3_s differs" in families["paper_infusion"]
+    assert "infusion_low, infusion_medium, infusion_high  (only peak flow Q [m³/s] differs" in families["paper_infusion"]
 
 
 def test_a_reader_that_goes_away_stops_the_listing_quietly():

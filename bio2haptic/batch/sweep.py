@@ -62,9 +62,9 @@ class Axis:
     log: bool
 
     def values(self) -> np.ndarray:
-        if self.log:
-            return np.geomspace(self.start, self.stop, self.points)
-        return np.linspace(self.start, self.stop, self.points)
+        spaced = (np.geomspace if self.log else np.linspace)(self.start, self.stop, self.points)
+        # to 12 digits: the grid's 1e-10 is written 1e-10, not its float rounding 9.999999999999999e-11
+        return np.array([float(f"{value:.12g}") for value in spaced])
 
     def from_unit(self, u: np.ndarray) -> np.ndarray:
         """Place(s) in [0, 1] of the range -> value(s)."""
