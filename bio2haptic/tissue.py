@@ -88,9 +88,10 @@ def case_files(case: Case) -> dict:
     return files
 
 
-def _infusion(case: Case) -> tuple[np.ndarray, np.ndarray, float]:
+def _infusion(case: Case, after_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """(t [s], tip pressure [Pa], pump stop [s]) of the case's program, followed by ``after_s`` of the pump off."""
     parameters = case_infusion_parameters(case)
-    schedule = FlowSchedule.from_program(case.program)
+    schedule = FlowSchedule.from_program(case.program + (((after_s, 0.0, 0.0),) if after_s > 0.0 else ()))
     model = InfusionModel(parameters) if case.mechanisms is None else InfusionModel(parameters,
                                                                                       mechanisms=case.mechanisms)
     pumping = np.flatnonzero(schedule.flow_m3_s > 0)
@@ -125,13 +126,17 @@ def tissue_signal(case: Case) -> TissueSignal:
         needle = _needle(case)
         return TissueSignal(needle.t_s, None, needle.force_N, needle.phase, _needle_events(needle))
     # procedure: insertion, hold with the pump program, retraction
-    infusion_t, pressure, stop = _infusion(case)
-    needle = _needle(case, hold_extra_s=float(infusion_t[-1]))
+    program_s = float(sum(duration for duration, _, _ in case.program))
+    needle = _needle(case, hold_extra_s=program_s)
     events = _needle_events(needle)
     begin = events["hold_start"]
+    # the cavity relaxes on, pump off, while the tip is in the tissue (the hold's rest, the retraction);
+    # once the tip is out (z <= 0 below the surface) it reads 0. It read 0 from the program's end, a
+    # 1.4 kPa step with the needle still in the tissue.
+    infusion_t, pressure, stop = _infusion(case, after_s=float(needle.t_s[-1]) - begin - program_s)
     local = needle.t_s - begin
-    during = (local >= 0.0) & (local <= infusion_t[-1])
-    tip_pressure = np.where(during, np.interp(local, infusion_t, pressure), 0.0)
+    during = (local >= 0.0) & (local <= program_s)
+    tip_pressure = np.where((local >= 0.0) & (needle.z_m > 0.0), np.interp(local, infusion_t, pressure), 0.0)
     phase = needle.phase.copy()
     phase[during] = np.where(local[during] <= stop, "infusion", "relaxation")
     events.update(pump_start=begin, pump_stop=begin + stop)

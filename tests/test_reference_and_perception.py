@@ -118,3 +118,19 @@ def test_a_shared_scaling_of_one_case_is_refused_in_one_line(tmp_path, capsys):
     assert main(["render", "infusion_low", "--family-scaling", "log", "--out", str(tmp_path / "x")]) == 2
     assert "name at least two cases" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_procedures_tip_pressure_relaxes_on_until_the_tip_leaves_the_tissue():
+    """It fell to 0 at the pump program's end, a 1.4 kPa step with the needle still at depth."""
+    from bio2haptic.cases import load_case
+    from bio2haptic.tissue import _needle, tissue_signal
+
+    case = load_case("full_procedure")
+    signal = tissue_signal(case)
+    depth = _needle(case, hold_extra_s=sum(step[0] for step in case.program)).z_m
+    after = signal.t_s >= signal.events["pump_stop"]
+    in_tissue, out = after & (depth > 0.0), after & (depth <= 0.0)
+    steps = np.abs(np.diff(signal.pressure_Pa[in_tissue]))
+    assert in_tissue.sum() > 1000 and steps.max() < 20.0  # no step while the tip is in: a smooth relaxation
+    assert np.all(np.diff(signal.pressure_Pa[in_tissue]) <= 1e-9)  # the pump is off: it only falls
+    assert out.any() and np.all(signal.pressure_Pa[out] == 0.0)  # the tip out of the tissue reads 0
