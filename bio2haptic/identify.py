@@ -219,6 +219,20 @@ class IdentifyResult:
     backbone_se_Nmm: np.ndarray | None = None  # per bin of the slowest sweep (SweepBranches.backbone_se_Nmm)
 
 
+SAME_FREQUENCY = 0.02  # sweeps whose frequencies differ by less than this (relative) give one compensation curve
+
+
+def _refuse_same_frequency(recordings, sweeps) -> None:
+    """Two sweeps at one frequency give the tables two compensation curves at one rate: say so, by file."""
+    order = np.argsort([sweep.frequency_Hz for sweep in sweeps])
+    for first, second in zip(order[:-1], order[1:]):
+        low, high = sweeps[first].frequency_Hz, sweeps[second].frequency_Hz
+        if high - low <= SAME_FREQUENCY * high:
+            raise ParameterError(f"{recordings[first]} and {recordings[second]} are sweeps at the same frequency "
+                                 f"({low:.3g} and {high:.3g} Hz); give sweeps at different frequencies (e.g. 0.1, "
+                                 "0.5 and 1 Hz)")
+
+
 def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = None, figure: Path | None = None,
                      torque_min_Nmm: float | None = None, force: bool = False) -> IdentifyResult:
     """Identify HHC tables from sweep recordings (or sweeps of ``model``) and write them as TOML.
@@ -239,6 +253,7 @@ def identify_to_file(recordings, out: Path, *, model: ActuatorModel | None = Non
         for path in recordings:
             table = read_sweep(path)
             sweeps.append(branches(table["t_s"].to_numpy(), table["alpha"].to_numpy(), table["T_Nmm"].to_numpy()))
+        _refuse_same_frequency(recordings, sweeps)
         origin = "recordings " + ", ".join(str(path) for path in recordings)
     tables = identify_tables(sweeps, torque_min_Nmm=torque_min_Nmm, source=origin)
     with atomic.outputs() as staging:

@@ -31,6 +31,10 @@ def test_identify_from_recordings_matches_identify_from_the_model(tmp_path, caps
     np.testing.assert_allclose(recorded.compensation_h, modelled.compensation_h, atol=0.01)
     assert (tmp_path / "rec.png").read_bytes()[:4] == b"\x89PNG"
     assert "N mm/s" in capsys.readouterr().out
+    # the same sweep twice: the cause named, by file, not 'rates_Nmm_s must be strictly increasing'
+    assert main(["identify", str(paths[2]), str(paths[2]), "--out", str(tmp_path / "twice.toml")]) == 2
+    assert "are sweeps at the same frequency (1 and 1 Hz)" in capsys.readouterr().err
+    assert not (tmp_path / "twice.toml").exists()
 
 
 @pytest.mark.parametrize("content, words", [
