@@ -52,6 +52,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from kernel.validation import bounds_of
+    from tissue_models.infusion_parameters import InfusionParameters
+    from tissue_models.schedules import MAX_FLOW_M3_S
+
     parser = _Parser(prog="bio2haptic", description=textwrap.fill(DESCRIPTION, 79), epilog=EPILOG,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
@@ -68,9 +72,11 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--family", metavar="NAME", help="the members of a family the case library declares, in "
                         "the order of the input they differ in (see 'bio2haptic cases families')")
     render.add_argument("--Q", type=float, nargs="+", metavar="M3_S",
-                        help="pump flow rate(s) [m^3/s] of an infusion case, e.g. 1e-10")
+                        help=f"pump flow rate(s) [m^3/s] of an infusion case, in (0, {MAX_FLOW_M3_S:g}], e.g. "
+                        "1e-10 (6 uL/min; 1 uL/min = 1.667e-11 m^3/s)")
     render.add_argument("--kappa", type=float, nargs="+", metavar="M2",
-                        help="tissue permeability(ies) at zero strain [m^2], e.g. 1e-17")
+                        help="tissue permeability(ies) at zero strain [m^2], in "
+                        f"{bounds_of(InfusionParameters)['permeability_m2'].interval()}, e.g. 1e-17 (white matter)")
     render.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override one infusion parameter for --Q, e.g. --set youngs_modulus_Pa=1400 (repeatable)")
     render.add_argument("--params", default="brain_white_matter", metavar="NAME|FILE.toml",

@@ -179,6 +179,11 @@ class Bounds:
     high_inclusive: bool = True
     hint: str = ""  # appended to the message: the likely unit mistake
 
+    def interval(self) -> str:
+        """The accepted range as an interval: "[1e-21, 1e-15]", "(10, 1e+06]"."""
+        return (f"{'[' if self.low_inclusive else '('}{self.low:g}, {self.high:g}"
+                f"{']' if self.high_inclusive else ')'}")
+
     def check(self, value) -> float:
         try:
             return check_range(self.quantity, value, self.unit, self.low, self.high,

@@ -219,3 +219,11 @@ def test_render_and_rig_sim_take_a_lab_actuator_file(tmp_path, capsys):
     assert main(["rig-sim", "--key-file", str(key), "--listen", f"127.0.0.1:{port}", "--duration-s", "0.2",
                  "--actuator", str(lab)]) == 0
     assert f"on {lab}" in capsys.readouterr().out
+
+
+def test_render_help_gives_the_accepted_ranges_with_the_units():
+    completed = run_cli("render", "--help")
+    text = " ".join(completed.stdout.split())
+    assert completed.returncode == 0
+    assert "[m^3/s] of an infusion case, in (0, 1e-08]" in text  # the ranges the checks apply
+    assert "at zero strain [m^2], in [1e-21, 1e-15]" in text
