@@ -149,7 +149,8 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="actuator parameter set for --model (default: mrf_knob)")
     identify.add_argument("--pwm-hz", type=float, default=10_000.0, help="carrier for --model [Hz] (default 10000)")
     identify.add_argument("--out", type=Path, default=Path("hhc_tables.toml"), help="output TOML (default hhc_tables.toml)")
-    identify.add_argument("--figure", type=Path, default=None, help="also write a figure of sweeps and curves (.png, .pdf, .svg, .jpg)")
+    identify.add_argument("--figure", type=Path, default=None,
+                          help="also write a figure of sweeps and curves (.png, .pdf, .svg, .jpg)")
     identify.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
     diagnosis = commands.add_parser(
@@ -260,7 +261,8 @@ def _render(args: argparse.Namespace) -> int:
         print()
     print(f"family          {family.check.status}: {family.check.message}")
     print(f"wrote           {', '.join(str(path) for path in family.files)}")
-    return _strict_status(args, [*(rendering.report["verdict"] for rendering in family.renderings), family.check.status])
+    verdicts = [rendering.report["verdict"] for rendering in family.renderings]
+    return _strict_status(args, [*verdicts, family.check.status])
 
 
 def _strict_status(args: argparse.Namespace, statuses: list[str]) -> int:
@@ -484,7 +486,8 @@ def _parse(argv: list[str]) -> argparse.Namespace:
         names = {option.lstrip("-"): option for action in sub._actions for option in action.option_strings}
         given = unknown[0].split("=")[0]
         near = difflib.get_close_matches(given.lstrip("-"), names, n=1) if given.startswith("-") else []
-        sub.error(f"unrecognized arguments: {' '.join(unknown)}" + (f" (did you mean {names[near[0]]}?)" if near else ""))
+        hint = f" (did you mean {names[near[0]]}?)" if near else ""
+        sub.error(f"unrecognized arguments: {' '.join(unknown)}{hint}")
     return args
 
 

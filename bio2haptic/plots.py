@@ -267,7 +267,8 @@ def identification_figure(path: Path, sweeps, tables) -> None:
     figure, (left, right) = new_figure(1, 2, figsize=(9.0, 3.8))
     for sweep, color in zip(sweeps, line_colours(len(sweeps))):
         left.plot(sweep.alpha, sweep.rising_Nmm, color=color, lw=1.2, label=f"{sweep.frequency_Hz:.3g} Hz rising")
-        left.plot(sweep.alpha, sweep.falling_Nmm, color=color, lw=1.2, ls="--", label=f"{sweep.frequency_Hz:.3g} Hz falling")
+        left.plot(sweep.alpha, sweep.falling_Nmm, color=color, lw=1.2, ls="--",
+                  label=f"{sweep.frequency_Hz:.3g} Hz falling")
     left.plot(tables.backbone_alpha, tables.backbone_torque_Nmm, color="k", lw=2.0, label="backbone")
     left.set_xlabel("duty α [-]")
     left.set_ylabel("torque [N·mm]")

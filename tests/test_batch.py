@@ -319,7 +319,8 @@ def test_a_sweeps_axes_are_labelled_in_words_with_units_and_plain_ticks():
     from bio2haptic.batch.sweep import _scale, axis_label
     from bio2haptic.plots import new_figure
 
-    assert Axis("flow_rate_m3_s", 5e-11, 1.5e-10, 3, False).values().tolist() == [5e-11, 1e-10, 1.5e-10]  # not 9.99..e-11
+    grid = Axis("flow_rate_m3_s", 5e-11, 1.5e-10, 3, False).values()
+    assert grid.tolist() == [5e-11, 1e-10, 1.5e-10]  # not 9.999999999999999e-11
     assert axis_label("flow_rate_m3_s") == "peak flow Q [m³/s]"
     assert axis_label("permeability_m2") == "permeability κ [m²]"
     assert axis_label("speed_m_s") == "insertion speed [m/s]"

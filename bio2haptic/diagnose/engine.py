@@ -204,7 +204,8 @@ def _captured(problem: Problem, candidates: list[Candidate], misfit: list) -> li
     for c in candidates:
         reasons = fit_quality(problem.subject, problem, c.model)[1] if c.accepted else []
         if reasons:
-            c = c._replace(accepted=False, reason=f"the model with it still fails the fit-quality gate: {'; '.join(reasons)}")
+            c = c._replace(accepted=False,
+                           reason=f"the model with it still fails the fit-quality gate: {'; '.join(reasons)}")
         out.append(c)
     return out
 
@@ -642,7 +643,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
                                           "+".join(sorted(best_single.mechanisms - nominal)))
             off = _off(problem, best_single)
             if not shortfall and off is not None and not _earns_own(best_single, pair, off(pair), noise):
-                shortfall = "its values with the second mechanism off predict as well: the gain is the shared parameters'"
+                shortfall = ("its values with the second mechanism off predict as well: the gain is the shared "
+                             "parameters'")
             (judged,) = _captured(problem, [Candidate(pair, evidence_nats(baseline, pair, noise), not shortfall,
                                                       shortfall)], misfit)
             candidates.append(judged)
@@ -677,7 +679,8 @@ def diagnose(subject, recording: Recording, *, nominal_mechanisms=None, holdout:
         verdict = "none"
     if verdict == "unexplained":
         warnings.extend(_held_out_only(problem, mismatch))
-    diagnosis = Diagnosis(subject.kind, verdict, baseline, _decided(candidates, improved, baseline.mechanisms), improved, mismatch, remaining, "",
+    candidates = _decided(candidates, improved, baseline.mechanisms)
+    diagnosis = Diagnosis(subject.kind, verdict, baseline, candidates, improved, mismatch, remaining, "",
                           recording.table["t_s"].to_numpy(), problem.measured, phase,
                           time.perf_counter() - started, warnings,
                           quality, misfit, suggestion, recording.table,

@@ -43,7 +43,8 @@ CHUNK_ROWS = 250_000  # rows parsed at a time when a recording is read in part
 # (kinds or None for every kind, columns, test on the table, message): magnitudes that point to another
 # unit or a flipped sign. Each fails the fit-quality gate (quality.fit_quality).
 UNIT_HINTS = (
-    (None, ("p_Pa",), lambda d: 0 < np.nanmax(np.abs(d["p_Pa"])) < 50.0, "p_Pa peaks below 50 Pa: is it in kPa or mmHg?"),
+    (None, ("p_Pa",), lambda d: 0 < np.nanmax(np.abs(d["p_Pa"])) < 50.0,
+     "p_Pa peaks below 50 Pa: is it in kPa or mmHg?"),
     (("infusion",), ("p_Pa",), lambda d: np.nanmedian(d["p_Pa"]) < -50.0,
      "p_Pa is mostly below zero (its median under -50 Pa) while the pump pushes: is its sign flipped?"),
     (None, ("z_m",), lambda d: np.nanmax(np.abs(d["z_m"])) > 1.0, "z_m exceeds 1 m: is it in mm?"),
@@ -132,7 +133,8 @@ def _kind_columns(available, kind: str | None, where: str) -> tuple[str, list[st
     missing = [column for column in required if column not in available]
     missing += [" or ".join(group) for group in alternatives if not set(group) & set(available)]
     if missing:
-        raise ParameterError(f"{where}: {'an' if kind[0] in 'aeiou' else 'a'} {kind} recording needs column(s) {missing}; has {list(available)}")
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise ParameterError(f"{where}: {article} {kind} recording needs column(s) {missing}; has {list(available)}")
     columns = list(required) + [c for group in alternatives for c in group if c in available]
     columns += [c for c in ("omega_rad_s", "T_ref_Nmm", "temp_C") if c in available and c not in columns]
     return kind, columns
