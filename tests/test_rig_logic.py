@@ -328,3 +328,27 @@ def test_a_reading_beyond_float32_is_sent_as_infinity(engine, knob, hhc):
     link.stream(host)
     measured = table(host)[:, 0]
     assert np.isposinf(measured).sum() == 1 and np.isneginf(measured).sum() == 1
+
+
+def test_the_rigs_datagrams_sent_again_are_taken_once_by_the_host(engine, knob, hhc):
+    """A copy of the rig's telemetry, replayed from anywhere, is valid under the session key: the host
+    takes each of the rig's sequence numbers once (it wrote every sample twice, and a flood's 355 401
+    rows for 2001 samples while printing 'received 2001')."""
+    link = settled_link(engine, knob, hhc)
+    host = recorded_host(SINE)
+    written = []
+    keep = host.on_telemetry
+    host.on_telemetry = lambda first, records: (written.extend(range(first, first + len(records))),
+                                                keep(first, records))
+    original = host.receive
+
+    def receive_twice(datagram, now_s):
+        answer = original(datagram, now_s)
+        original(datagram, now_s)  # the attacker's copy, right behind it
+        return answer
+
+    host.receive = receive_twice
+    link.stream(host)
+    assert host.status.reason == p.REASON_END
+    assert sorted(written) == list(range(SINE.size))  # each sample written once
+    assert host.replays_dropped >= SINE.size // 10  # every telemetry block's copy

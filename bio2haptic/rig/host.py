@@ -113,6 +113,8 @@ class HostSession:
         self.phase = "hello"
         self.sequence = 0
         self.session_key: bytes | None = None
+        self.rig_window = p.ReplayWindow()  # the rig's session datagrams, each taken once
+        self.replays_dropped = 0  # keyed datagrams of the rig seen before: a copy or a replay
         self.session_port = 0
         self.status: p.Status | None = None
         self.sent = self.received = 0
@@ -219,6 +221,9 @@ class HostSession:
             self._answered()
             return self.poll(now_s)
         if self.session_key is None or not p.verify(self.session_key, datagram):
+            return []
+        if not self.rig_window.accept(packet.sequence):  # a copy sent again by anyone: its rows would count twice
+            self.replays_dropped += 1
             return []
         if packet.type == p.STATUS:
             return self._on_status(p.Status.parse(packet.payload), now_s)
