@@ -21,7 +21,7 @@ import textwrap
 from pathlib import Path
 
 from . import cli_batch, cli_rig, cli_tools, interrupts, progress
-from .cli_common import check_actuator, joined_negative_windows, time_window
+from .cli_common import check_actuator, check_seed, joined_negative_windows, time_window
 from .cases import Case, load_case
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
@@ -223,8 +223,7 @@ def _infusion_cases(args: argparse.Namespace) -> list[Case]:
 
 
 def _render(args: argparse.Namespace) -> int:
-    if args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    check_seed(args.seed)
     if sum(map(bool, (args.Q, args.cases, args.family))) > 1:
         raise ValueError("give case names, --family or --Q/--kappa, not two of them")
     if args.family:
@@ -297,8 +296,7 @@ def _print_rendering(rendering) -> None:
 
 
 def _play(args: argparse.Namespace) -> None:
-    if args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    check_seed(args.seed)
     case = load_case(args.case)
     from .interactive import play, operator  # after the case was checked: bad input is refused at once
 

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from .cases import load_case
-from .cli_common import check_actuator
+from .cli_common import check_actuator, check_seed
 from .control.registry import CONTROLLER_NAMES
 from .kinds import KINDS
 
@@ -113,8 +113,7 @@ def _sweep(args: argparse.Namespace) -> None:
     from .batch.sweep import check_axes, check_ends, parse_vary, run_sweep
 
     require_dask("sweep")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    check_seed(args.seed)
     case = load_case(args.case)
     axes = [parse_vary(text, case, samples=args.samples) for text in args.vary]
     total = check_axes(axes, args.samples)

@@ -20,6 +20,12 @@ def load_key(args: argparse.Namespace) -> bytes:
     return key
 
 
+def check_seed(seed: int) -> None:
+    """A noise seed must be a non-negative integer (numpy's generators take no other)."""
+    if seed < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {seed}")
+
+
 def check_actuator(name_or_path: str) -> None:
     """Refuse an unknown actuator parameter set or a bad file before any work."""
     from .actuator.parameters import load_actuator_mechanisms, load_actuator_parameters

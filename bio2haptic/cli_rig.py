@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from .cases import load_case
-from .cli_common import check_actuator, load_key
+from .cli_common import check_actuator, check_seed, load_key
 from .control.registry import CONTROLLER_NAMES
 
 
@@ -73,6 +73,7 @@ def _rig_sim(args: argparse.Namespace) -> None:
     host, port = protocol.parse_url(f"udp://{args.listen}")
     if args.duration_s is not None and not 0.0 < args.duration_s < math.inf:
         raise ValueError(f"--duration-s must be a positive number of seconds, got {args.duration_s}")
+    check_seed(args.seed)  # before listening: a bad seed failed on the first ARM
     key = load_key(args)
     check_actuator(args.actuator)
     knob = load_knob(args.actuator)

@@ -223,6 +223,8 @@ def test_stream_refuses_bad_input_in_one_line(tmp_path, capsys):
     good_key.chmod(0o600)
     for duration in ("-1", "0", "nan", "inf"):
         assert "--duration-s" in run("rig-sim", "--key-file", str(good_key), "--duration-s", duration)
+    # refused before it listens: it failed on the first ARM, naming no option
+    assert "--seed must be a non-negative integer, got -1" in run("rig-sim", "--key-file", str(good_key), "--seed=-1")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
         taken.bind(("127.0.0.1", 0))
         port = taken.getsockname()[1]
