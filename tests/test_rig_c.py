@@ -169,7 +169,7 @@ def test_a_stream_is_byte_identical_from_challenge_to_the_last_status(lib):
     assert sorted(host.rows) == list(range(SINE.size))
     assert link.rigs.compared >= SINE.size // 10 + 3  # challenge, STATUS armed and running, every block, the end
     challenge = [d for d, _, to in link.network.sent if to == HOST and p.peek(d).type == p.CHALLENGE]
-    expected = hmac.new(SECRET, struct.pack("<IQq", SESSION, NONCE, 0), hashlib.sha256).digest()[:8]
+    expected = hmac.new(SECRET, struct.pack("<IQqIH", SESSION, NONCE, 0, *HOST), hashlib.sha256).digest()[:8]
     assert p.peek(challenge[0]).payload[8:] == expected  # the documented formula, not only the two agreeing
 
 
@@ -392,10 +392,10 @@ ACTIONS = st.lists(st.one_of(MESSAGE, MESSAGE, MESSAGE, LEAD_AND_START, HELLOS, 
                    min_size=3, max_size=40)
 
 
-def challenge(session, nonce, epoch):
+def challenge(session, nonce, epoch, peer=HOST):
     """docs/rig-protocol.md, Sequence 1, computed here rather than by either rig."""
-    return int.from_bytes(hmac.new(SECRET, struct.pack("<IQq", session, nonce, epoch), hashlib.sha256).digest()[:8],
-                          "little")
+    message = struct.pack("<IQqIH", session, nonce, epoch, *peer)
+    return int.from_bytes(hmac.new(SECRET, message, hashlib.sha256).digest()[:8], "little")
 
 
 class Fuzzer:

@@ -352,3 +352,26 @@ def test_the_rigs_datagrams_sent_again_are_taken_once_by_the_host(engine, knob, 
     assert host.status.reason == p.REASON_END
     assert sorted(written) == list(range(SINE.size))  # each sample written once
     assert host.replays_dropped >= SINE.size // 10  # every telemetry block's copy
+
+
+def test_a_copy_of_the_hosts_arm_from_another_address_cannot_take_the_session_being_set_up(engine, knob, hhc):
+    """The challenge is bound to the HELLO's sender: an on-path copy of the ARM delivered first from
+    elsewhere took the session, and the host's own ARM and its retries were dropped ('no answer')."""
+    link = settled_link(engine, knob, hhc)
+    host = recorded_host(SINE)
+    link.send_to_rig(host.poll(link.clock()))
+    arm = []
+    for _ in range(5):
+        link.tick()
+        for datagram, _ in link.network.deliver(HOST_ADDRESS, link.clock()):
+            arm = host.receive(datagram, link.clock())
+        if arm:
+            break
+    assert host.phase == "arm" and [p.peek(d).type for d in arm] == [p.ARM]
+    before = link.rig.counters.dropped_replay
+    link.send_to_rig(arm, sender=("attacker", 1))  # the copy, first
+    link.run(0.01)
+    assert not link.rig.core.armed and link.rig.counters.dropped_replay == before + 1
+    link.stream(host)  # the host's own ARM (its retry) still opens the session
+    assert host.phase == "done" and host.status.reason == p.REASON_END
+    assert sorted(host.rows) == list(range(SINE.size))

@@ -8,7 +8,7 @@ plant, the sockets and the clock in Python. The library is loaded with ``ctypes.
 every call holds the GIL, so a thread that reads the rig's state never races its loop.
 
 The C rig knows addresses as ``b2h_address`` (IPv4, port). A UDP address ("127.0.0.1",
-port) maps onto it directly; any other (the in-memory network's ("host", 50000)) gets a
+port) or (IPv4 as a number, port) maps onto it directly; any other (the in-memory network's ("host", 50000)) gets a
 stand-in from 240.0.0.0/4, a range that never occurs on a network, and maps back.
 """
 
@@ -187,6 +187,9 @@ class CRigCore:
     # -- addresses --------------------------------------------------------------------------------
     def _to_c(self, address) -> tuple[int, int]:
         host, port = address
+        if isinstance(host, int) and 0 <= host < 2**32 and isinstance(port, int) and 0 <= port < 65536:
+            self._originals[(host, port)] = address  # already an IPv4 number (the twin tests'); maps back as given
+            return host, port
         if isinstance(host, str) and isinstance(port, int) and 0 <= port < 65536:
             try:
                 return int.from_bytes(socket.inet_aton(host), "big"), port

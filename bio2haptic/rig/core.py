@@ -204,7 +204,7 @@ class RigCore:
                 self.counters.dropped_malformed += 1
                 return
             self.challenges_left -= 1
-            challenge = self._challenge(packet.session, fields[0], self._epoch(now_s))
+            challenge = self._challenge(packet.session, fields[0], self._epoch(now_s), sender)
             self.sequence += 1
             self.outbox.append((p.encode(self.key, p.CHALLENGE, packet.session, self.sequence,
                                          p.CHALLENGE_PAYLOAD.pack(fields[0], challenge)), sender))
@@ -215,8 +215,8 @@ class RigCore:
             return
         _, host_nonce, challenge, first = fields
         epoch = self._epoch(now_s)
-        fresh = challenge in (self._challenge(packet.session, host_nonce, epoch),
-                              self._challenge(packet.session, host_nonce, epoch - 1))
+        fresh = challenge in (self._challenge(packet.session, host_nonce, epoch, sender),
+                              self._challenge(packet.session, host_nonce, epoch - 1, sender))
         self.used_nonces = {n: until for n, until in self.used_nonces.items() if until > now_s}
         if not fresh or host_nonce in self.used_nonces:  # an ARM recorded from an earlier session
             self.counters.dropped_replay += 1
@@ -310,8 +310,11 @@ class RigCore:
     def _epoch(self, now_s: float) -> int:
         return math.floor(now_s / CHALLENGE_LIFETIME_S)
 
-    def _challenge(self, session: int, host_nonce: int, epoch: int) -> int:
-        digest = hmac.new(self.secret, struct.pack("<IQq", session, host_nonce, epoch), hashlib.sha256).digest()
+    def _challenge(self, session: int, host_nonce: int, epoch: int, peer) -> int:
+        """docs/rig-protocol.md, Sequence 1: bound to the HELLO's sender, so an ARM counts from there only
+        (a copy of it delivered first from elsewhere took the session being set up)."""
+        message = struct.pack("<IQq", session, host_nonce, epoch) + p.address_bytes(peer)
+        digest = hmac.new(self.secret, message, hashlib.sha256).digest()
         return int.from_bytes(digest[:8], "little")
 
     # -- sending ----------------------------------------------------------------------------------

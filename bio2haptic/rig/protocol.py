@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import os
+import socket
 import stat
 import struct
 import warnings
@@ -226,6 +227,20 @@ def decode(key: bytes, datagram: bytes) -> tuple[Packet | None, str]:
     if not verify(key, datagram):
         return None, "auth"
     return packet, ""
+
+
+def address_bytes(address) -> bytes:
+    """A sender as the challenge binds it: IPv4 (uint32) and port (uint16), little-endian, as the C rig's
+    ``b2h_address``. ("127.0.0.1", 9870) and (0x7F000001, 9870) are the same; any other address (the
+    in-memory network's names) by a digest of its text, with its port where it has one."""
+    host, port = address if isinstance(address, tuple) and len(address) >= 2 else (address, 0)
+    port = port if isinstance(port, int) and 0 <= port < 65536 else 0
+    if isinstance(host, int) and 0 <= host < 2**32:
+        return struct.pack("<IH", host, port)
+    try:
+        return struct.pack("<IH", int.from_bytes(socket.inet_aton(host), "big"), port)
+    except (OSError, TypeError):
+        return struct.pack("<IH", int.from_bytes(hashlib.sha256(repr(host).encode()).digest()[:4], "little"), port)
 
 
 class ReplayWindow:

@@ -116,11 +116,14 @@ static int64_t epoch_of(double now_s) {
     return fabs(epoch) < 9.0e18 ? (int64_t)epoch : 0; /* a clock that is not finite has no epoch */
 }
 
-/* "Sequence" 1: c = first 8 bytes of HMAC-SHA256(R, S || n_h || epoch). 0 if libcrypto fails:
- * then no challenge goes out, and an ARM is refused unless it carries that 0 (a 2^-64 chance). */
-static int challenge_of(b2h_rig *rig, uint32_t session, uint64_t host_nonce, int64_t epoch, uint64_t *challenge) {
-    uint8_t message[20], digest[B2H_MAC_BYTES];
-    b2h_put_u64(b2h_put_u64(b2h_put_u32(message, session), host_nonce), (uint64_t)epoch);
+/* "Sequence" 1: c = first 8 bytes of HMAC-SHA256(R, S || n_h || epoch || peer IPv4 || peer port): an
+ * ARM counts only from the address its HELLO came from. 0 if libcrypto fails: then no challenge goes
+ * out, and an ARM is refused unless it carries that 0 (a 2^-64 chance). */
+static int challenge_of(b2h_rig *rig, uint32_t session, uint64_t host_nonce, int64_t epoch, const b2h_address *peer,
+                        uint64_t *challenge) {
+    uint8_t message[26], digest[B2H_MAC_BYTES];
+    b2h_put_u16(b2h_put_u32(b2h_put_u64(b2h_put_u64(b2h_put_u32(message, session), host_nonce), (uint64_t)epoch),
+                            peer->ipv4), peer->port);
     if (!b2h_mac_compute(rig->secret, message, sizeof message, digest)) return 0;
     *challenge = b2h_get_u64(digest);
     return 1;
@@ -146,7 +149,7 @@ static void on_hello(b2h_rig *rig, const b2h_packet *packet, const b2h_address *
     }
     rig->challenges_left--;
     host_nonce = b2h_get_u64(packet->payload);
-    if (!challenge_of(rig, packet->session, host_nonce, epoch_of(now_s), &challenge)) {
+    if (!challenge_of(rig, packet->session, host_nonce, epoch_of(now_s), sender, &challenge)) {
         rig->counters.outgoing_dropped++;
         return;
     }
@@ -213,8 +216,8 @@ static void on_arm(b2h_rig *rig, const b2h_packet *packet, const b2h_address *se
     challenge = b2h_get_u64(p + 12);
     first = b2h_get_u64(p + 20);
     epoch = epoch_of(now_s);
-    fresh = (challenge_of(rig, packet->session, host_nonce, epoch, &current) && challenge == current)
-            || (challenge_of(rig, packet->session, host_nonce, epoch - 1, &previous) && challenge == previous);
+    fresh = (challenge_of(rig, packet->session, host_nonce, epoch, sender, &current) && challenge == current)
+            || (challenge_of(rig, packet->session, host_nonce, epoch - 1, sender, &previous) && challenge == previous);
     if (!fresh || nonce_used(rig, host_nonce, now_s, &slot) || slot < 0) { /* recorded from an earlier session */
         rig->counters.dropped_replay++;
         return;
