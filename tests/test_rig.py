@@ -63,6 +63,11 @@ def test_keys_are_handled_like_ssh_private_keys(tmp_path):
             p.load_key(key_file(tmp_path, mode=mode))
     with pytest.raises(ParameterError, match="not a regular file"):
         p.load_key("/dev/zero")
+    with pytest.raises(ParameterError, match=f"the rig key file {tmp_path} is not a regular file"):
+        p.load_key(tmp_path)  # a directory: named, not 'Is a directory: 3'
+    # one final line end is not part of the key (base64 > KEY writes one); other whitespace is
+    assert p.load_key(key_file(tmp_path, KEY + b"\n")) == p.load_key(key_file(tmp_path, KEY + b"\r\n")) == KEY
+    assert p.load_key(key_file(tmp_path, b"\t" + KEY + b" \n")) == b"\t" + KEY + b" "
     with pytest.raises(ParameterError, match="more than the 4096"):
         p.load_key(key_file(tmp_path, os.urandom(5000)))
     with pytest.raises(ParameterError, match="at least 16 bytes"):

@@ -112,17 +112,19 @@ def _read_key_file(path: Path) -> bytes:
         descriptor = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as error:
         raise ParameterError(f"cannot read the rig key file {path}: {error.strerror}") from None
+    info = os.fstat(descriptor)  # of the file opened, not of a path that may change under us
+    if not stat.S_ISREG(info.st_mode):  # before fdopen, which refuses a directory naming only the descriptor
+        os.close(descriptor)
+        raise ParameterError(f"the rig key file {path} is not a regular file")
     with os.fdopen(descriptor, "rb") as file:
-        info = os.fstat(file.fileno())  # of the file opened, not of a path that may change under us
-        if not stat.S_ISREG(info.st_mode):
-            raise ParameterError(f"the rig key file {path} is not a regular file")
         if info.st_mode & 0o077:
             raise ParameterError(f"the rig key file {path} is accessible by group or others "
                                  f"(mode {stat.S_IMODE(info.st_mode):04o}); run 'chmod 600 {path}'")
         if info.st_size > KEY_MAX_BYTES:
             raise ParameterError(f"the rig key file {path} holds {info.st_size} bytes, more than the "
                                  f"{KEY_MAX_BYTES} a key may have")
-        return file.read(KEY_MAX_BYTES + 1).strip()
+        # the key is the file's bytes up to a final line end (base64 > KEY writes one); other whitespace is key
+        return file.read(KEY_MAX_BYTES + 1).removesuffix(b"\n").removesuffix(b"\r")
 
 
 def session_key(key: bytes, session: int, host_nonce: int, challenge: int) -> bytes:
