@@ -6,14 +6,18 @@ import pytest
 from bio2haptic.diagnose.locate import effect_window, mismatch_windows, noise_model, periodic_line
 
 
-def ar1_noise(n, rho, sigma, seed):
-    rng = np.random.default_rng(seed)
+def ar1_series(rng, n, sigma, rho):
+    """AR(1) noise of stationary standard deviation ``sigma`` and lag-1 correlation ``rho``."""
     innovations = rng.normal(0.0, sigma * np.sqrt(1 - rho**2), n)
     noise = np.empty(n)
     noise[0] = rng.normal(0.0, sigma)
     for k in range(1, n):
         noise[k] = rho * noise[k - 1] + innovations[k]
     return noise
+
+
+def ar1_noise(n, rho, sigma, seed):
+    return ar1_series(np.random.default_rng(seed), n, sigma, rho)
 
 
 def iou(a, b):

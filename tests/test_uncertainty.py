@@ -1,6 +1,8 @@
 """Standard errors of fitted parameters against the closed form of linear regression, and their
 coverage under correlated noise."""
 
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,8 +12,12 @@ import pytest
 from bio2haptic.diagnose.fit import Model, Problem
 from bio2haptic.diagnose.subjects import Free
 from bio2haptic.diagnose.locate import noise_model
-from bio2haptic.diagnose.uncertainty import Z95, covariance, physical, standard_errors, summary_line, ar1_correlated, diagnosis_uncertainty
+from bio2haptic.diagnose.uncertainty import (Z95, covariance, diagnosis_uncertainty, physical, standard_errors,
+                                             summary_line)
 from kernel.validation import ParameterError
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_diagnose_locate import ar1_series  # noqa: E402  (the AR(1) noise the locating tests draw)
 
 
 class Polynomial:
@@ -34,20 +40,10 @@ class Polynomial:
         return values["slope_N_m"] * x + values["curvature_N_m2"] * x**2
 
 
-def _ar1(rng, n, sigma, rho):
-    """AR(1) noise of stationary standard deviation ``sigma`` and lag-1 correlation ``rho``."""
-    shocks = rng.normal(0.0, sigma * np.sqrt(1.0 - rho**2), n)
-    noise = np.empty(n)
-    noise[0] = rng.normal(0.0, sigma)
-    for k in range(1, n):
-        noise[k] = rho * noise[k - 1] + shocks[k]
-    return noise
-
-
 def _recording(seed=3, n=400, rho=0.0):
     rng = np.random.default_rng(seed)
     x = np.linspace(0.0, 2.0, n)
-    y = 0.7 + 2.5 * x - 0.8 * x**2 + (_ar1(rng, n, 0.3, rho) if rho else rng.normal(0.0, 0.3, n))
+    y = 0.7 + 2.5 * x - 0.8 * x**2 + (ar1_series(rng, n, 0.3, rho) if rho else rng.normal(0.0, 0.3, n))
     table = pd.DataFrame({"t_s": np.arange(n) * 1e-3, "x_m": x, "F_N": y})
     return SimpleNamespace(table=table, measured="F_N", usable=np.ones(n, dtype=bool), warnings=[])
 

@@ -186,15 +186,12 @@ class CRigCore:
 
     # -- addresses --------------------------------------------------------------------------------
     def _to_c(self, address) -> tuple[int, int]:
-        host, port = address
-        if isinstance(host, int) and 0 <= host < 2**32 and isinstance(port, int) and 0 <= port < 65536:
-            self._originals[(host, port)] = address  # already an IPv4 number (the twin tests'); maps back as given
-            return host, port
-        if isinstance(host, str) and isinstance(port, int) and 0 <= port < 65536:
-            try:
-                return int.from_bytes(socket.inet_aton(host), "big"), port
-            except OSError:
-                pass
+        pair = p.ipv4_port(address)
+        if pair is not None:
+            if isinstance(address[0], int):  # already an IPv4 number (the twin tests'): maps back as given
+                self._originals[pair] = address
+            return pair
+        port = address[1] if isinstance(address, tuple) and len(address) >= 2 else 0
         if address not in self._stand_ins:
             stand_in = (STAND_IN + len(self._stand_ins), port if isinstance(port, int) and 0 <= port < 65536 else 0)
             self._stand_ins[address], self._originals[stand_in] = stand_in, address

@@ -231,18 +231,29 @@ def decode(key: bytes, datagram: bytes) -> tuple[Packet | None, str]:
     return packet, ""
 
 
-def address_bytes(address) -> bytes:
-    """A sender as the challenge binds it: IPv4 (uint32) and port (uint16), little-endian, as the C rig's
-    ``b2h_address``. ("127.0.0.1", 9870) and (0x7F000001, 9870) are the same; any other address (the
-    in-memory network's names) by a digest of its text, with its port where it has one."""
-    host, port = address if isinstance(address, tuple) and len(address) >= 2 else (address, 0)
-    port = port if isinstance(port, int) and 0 <= port < 65536 else 0
+def ipv4_port(address) -> tuple[int, int] | None:
+    """(IPv4 as uint32, port) of a UDP address, ("127.0.0.1", 9870) or (0x7F000001, 9870) alike, as the C
+    rig's ``b2h_address`` holds it; None for any other address (the in-memory network's names)."""
+    if not (isinstance(address, tuple) and len(address) >= 2):
+        return None
+    host, port = address[:2]
+    if not (isinstance(port, int) and 0 <= port < 65536):
+        return None
     if isinstance(host, int) and 0 <= host < 2**32:
-        return struct.pack("<IH", host, port)
+        return host, port
     try:
-        return struct.pack("<IH", int.from_bytes(socket.inet_aton(host), "big"), port)
+        return int.from_bytes(socket.inet_aton(host), "big"), port
     except (OSError, TypeError):
-        return struct.pack("<IH", int.from_bytes(hashlib.sha256(repr(host).encode()).digest()[:4], "little"), port)
+        return None
+
+
+def address_bytes(address) -> bytes:
+    """A sender as the challenge binds it: IPv4 (uint32) and port (uint16), little-endian (:func:`ipv4_port`);
+    any other address by a digest of its text."""
+    pair = ipv4_port(address)
+    if pair is None:
+        pair = int.from_bytes(hashlib.sha256(repr(address).encode()).digest()[:4], "little"), 0
+    return struct.pack("<IH", *pair)
 
 
 class ReplayWindow:
